@@ -1,0 +1,46 @@
+# Two commands are all a user needs: `make demo` and `make test`. Both create .venv when missing.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test test-fast lint typecheck bench constraints clean notebooks
+
+$(STAMP): pyproject.toml constraints.txt
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/hapctl demo
+
+# The whole suite, lint and type checks included: what CI runs.
+test: $(STAMP) lint
+	$(BIN)/python -m pytest -q
+
+# Everything but the cases marked slow, for quick iteration.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: $(STAMP)
+	$(BIN)/ruff check hapctl sim rig opt tests
+	$(BIN)/mypy
+
+bench: $(STAMP)
+	$(BIN)/hapctl bench model --json
+	$(BIN)/hapctl bench plan --json
+	$(BIN)/hapctl bench sim --json
+	$(BIN)/hapctl bench align --json
+
+# Re-pin constraints.txt from the current environment (after a deliberate upgrade, with tests green).
+constraints: $(STAMP)
+	@{ echo "# Versions the test suite passed with (pip freeze of \`make venv\`). Regenerate: make constraints"; \
+	   echo "# opencv-python-headless 5.x: AprilTag corner order is checked by tests/rig/test_apriltag_corners.py"; \
+	   echo "torch==2.13.0"; \
+	   $(BIN)/python -m pip freeze --exclude-editable | grep -v -E '^(torch==|hapctl)'; } > constraints.txt
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache build *.egg-info
