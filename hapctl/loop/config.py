@@ -1,0 +1,61 @@
+"""Settings of the closed loop (the `[loop]` table of a run's TOML)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from hapctl.config import check
+
+Strategy = Literal["active", "uniform", "random", "raster"]
+STRATEGIES: tuple[str, ...] = ("active", "uniform", "random", "raster")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How a run explores. Every strategy spends the same path budget under the same limits."""
+
+    strategy: Strategy = "active"
+    """active: plan on the model's entropy (the paper); uniform: ergodic coverage of a uniform
+    target (the same machinery without the model's feedback); random: a random walk; raster: a
+    lawnmower path."""
+    budget_mm: float = 20_000.0
+    """Total path length of the run (mm); the last episode is cut where the budget runs out."""
+    episode_s: float = 30.0
+    """Duration of one planned episode (s)."""
+    knots: int = 300
+    """Knots of one episode's plan (the planner's time step is episode_s / knots)."""
+    chunk_s: float = 0.5
+    """Plant time between two updates of alignment and training (s)."""
+    plan_lead: float = 0.5
+    """Share of an episode after which the next episode is planned (on the model as it is then)."""
+    entropy_cells: int = 50
+    """Cells per axis of the entropy map and of the planner's target."""
+    latents: int = 8
+    """Latent vectors averaged in each entropy map (drawn from the preceding round's data)."""
+    exploration_floor: float = 0.05
+    """Least share of the target's mass on the low-entropy part of the scene."""
+    baseline_speed_mm_s: float = 60.0
+    """Mean speed used to size a random-walk or raster episode: path per episode = this * episode_s."""
+    test_lane_mm: float = 4.0
+    """Lane spacing of the dense raster pass that collects the held-out test set (mm)."""
+    test_speed_mm_s: float = 60.0
+    """Speed of the test raster pass (mm/s)."""
+    feature_radius_mm: float = 5.0
+    """Cells within this distance of an edge or object count as feature cells in the metrics (mm)."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check(self.strategy in STRATEGIES, "loop.strategy", f"must be one of {', '.join(STRATEGIES)}")
+        check(self.budget_mm > 0, "loop.budget_mm", "must be positive")
+        check(self.episode_s > 0, "loop.episode_s", "must be positive")
+        check(self.knots >= 10, "loop.knots", "must be at least 10")
+        check(0 < self.chunk_s <= self.episode_s, "loop.chunk_s", "must be in (0, episode_s]")
+        check(0.0 <= self.plan_lead < 1.0, "loop.plan_lead", "must be in [0, 1)")
+        check(self.entropy_cells >= 4, "loop.entropy_cells", "must be at least 4")
+        check(self.latents >= 1, "loop.latents", "must be at least 1")
+        check(0.0 <= self.exploration_floor < 1.0, "loop.exploration_floor", "must be in [0, 1)")
+        check(self.baseline_speed_mm_s > 0, "loop.baseline_speed_mm_s", "must be positive")
+        check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
+        check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
+        check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")
