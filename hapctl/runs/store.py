@@ -273,18 +273,21 @@ class RunStore:
         config_plain = _toml_plain(config, "")
         scene_arrays = cls._check_scene(scene)
         meta_bytes = _json_bytes(dict(scene_meta or {}), "scene_meta")
-        if target.exists() and not target.is_dir():
-            raise ConfigError(f"run directory {target} exists and is not a directory")
-        existing = target.is_dir() and any(target.iterdir())
-        if existing:
-            if not (target / "run.toml").is_file():
-                raise ConfigError(f"{target} exists, is not empty and is not a run directory: refusing to use it")
-            if not overwrite:
-                raise ConfigError(f"run directory {target} exists (overwrite it, or resume it)")
         parent = target.parent
-        anchor = _fs.existing_ancestor(parent)
-        _fs.check_writable(anchor, "run directory parent")
-        _fs.check_free_space(anchor, settings.min_free_mb, "run directory parent")
+        try:
+            if target.exists() and not target.is_dir():
+                raise ConfigError(f"run directory {target} exists and is not a directory")
+            existing = target.is_dir() and any(target.iterdir())
+            if existing:
+                if not (target / "run.toml").is_file():
+                    raise ConfigError(f"{target} exists, is not empty and is not a run directory: refusing to use it")
+                if not overwrite:
+                    raise ConfigError(f"run directory {target} exists (overwrite it, or resume it)")
+            anchor = _fs.existing_ancestor(parent)
+            _fs.check_writable(anchor, "run directory parent")
+            _fs.check_free_space(anchor, settings.min_free_mb, "run directory parent")
+        except OSError as exc:
+            raise ConfigError(f"run directory {target} is not accessible: {exc.strerror or exc}") from exc
         if existing:
             old_lock = _Lock(target)  # refuse to replace a run that another process writes
             old_lock.release()
@@ -361,10 +364,13 @@ class RunStore:
 
         settings = settings or StoreSettings()
         target = Path(path).absolute()
-        if not (target / "run.toml").is_file():
-            raise ConfigError(f"cannot resume {target}: not a run directory (no run.toml)")
-        _fs.check_writable(target, "run directory")
-        _fs.check_free_space(target, settings.min_free_mb, "run directory")
+        try:
+            if not (target / "run.toml").is_file():
+                raise ConfigError(f"cannot resume {target}: not a run directory (no run.toml)")
+            _fs.check_writable(target, "run directory")
+            _fs.check_free_space(target, settings.min_free_mb, "run directory")
+        except OSError as exc:
+            raise ConfigError(f"run directory {target} is not accessible: {exc.strerror or exc}") from exc
         lock = _Lock(target)
         try:
             episodes_dir = target / "episodes"
