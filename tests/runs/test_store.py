@@ -488,3 +488,35 @@ def test_errors_are_hapctl_errors() -> None:
     from hapctl.runs import StoreWriteError
 
     assert issubclass(StoreWriteError, HapctlError) and issubclass(StoreWriteError, OSError)
+
+
+def test_documented_reader_without_hapctl_agrees_on_cut_files(tmp_path: Path, rng: np.random.Generator) -> None:
+    """docs/run-format.md's recipe for a file that was not closed (the mcap package's
+    StreamReader, stopping at the cut) reads the same messages as read_raw, at many cuts."""
+    import io
+
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    from hapctl.runs import RawWriter
+
+    path = tmp_path / "e.mcap"
+    with RawWriter(path) as raw:
+        for i in range(30):
+            raw.write("/biotac/frame", i * 0.01, {"seq": i, "t_device_s": 0.0, "counts": rng.integers(0, 4096, 19)})
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    near = {e + d for e in _record_ends(data) for d in (-9, -1, 0, 1, 4)}
+    for n in sorted({n for n in near if 8 <= n < len(data)} | set(rng.integers(8, len(data), 60).tolist())):
+        theirs = []
+        try:
+            for record in StreamReader(io.BytesIO(data[:n])).records:
+                if isinstance(record, Message):
+                    theirs.append(json.loads(record.data)["seq"])
+        except (EndOfFile, struct.error):
+            pass
+        cut.write_bytes(data[:n])
+        cols, _ = read_raw(cut)
+        ours = cols.get("/biotac/frame", {}).get("seq", np.zeros(0, np.int64)).tolist()
+        assert theirs == ours, n
