@@ -1,0 +1,1261 @@
+"""The `Grbl` device: a GRBL 1.1 gantry driven over a byte transport, safe by default.
+
+Threads: a reader (parses every line, stamps it with host time), a poller (`?` at `poll_hz`,
+and the watchdogs), and one streamer per `follow()` / `move_to()`. All writes go through one
+lock. The scene frame is GRBL's work coordinate frame (WPos = MPos - WCO): set the G54 zero at
+the token's lower-left corner.
+
+Safety:
+- every target is checked against the workspace before anything is sent (WorkspaceError);
+- jog segments are paced by the plan's clock with `lookahead_s` of motion queued, so that a
+  cancel takes effect within the deceleration distance and a dead host stops the machine within
+  that much motion (GRBL always plans to a stop at the end of its queue);
+- any `error:N` on a motion line or any `ALARM:N` latches a fault: jog cancel, wait for the
+  lines still in flight, jog cancel again, then feed hold; the typed exception is raised from
+  the next call (busy(), wait(), follow(), ...); records received before it stay drainable;
+- watchdogs: no status report for `status_timeout_s`, a stream that stops being fed for
+  `stream_watchdog_s`, a missing `ok` for `reply_timeout_s`, and (optional) a host loop that
+  has not called into the driver for `host_watchdog_s` while the machine moves;
+- a disconnect is a fault (GrblDisconnected), never a hang; the context manager stops and
+  closes on exit and on exception.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rig.grbl import protocol as P
+from rig.grbl.errors import (
+    GrblAlarm,
+    GrblConfigError,
+    GrblDisconnected,
+    GrblError,
+    GrblFault,
+    GrblFirmwareError,
+    GrblProtocolError,
+    GrblTimeout,
+    GrblWatchdog,
+    PathError,
+    WorkspaceError,
+)
+from rig.transport import TransportClosed
+
+log = logging.getLogger(__name__)
+
+TOKEN_MM = (0.0, 0.0, 145.0, 145.0)
+INCH_MM = 25.4
+
+
+@dataclass(frozen=True)
+class GrblConfig:
+    """Settings of the driver (not of the machine: those come from `$$`)."""
+
+    workspace_mm: tuple[float, float, float, float] | None = None
+    """Reachable rectangle x0, y0, x1, y1 in the scene (work) frame, mm. None: the 145 mm token
+    intersected with the machine's travel."""
+    poll_hz: float = 20.0
+    """Status report rate (`?`), Hz."""
+    segment_s: float = 0.05
+    """Duration of one jog segment of a followed path, s."""
+    lookahead_s: float = 0.25
+    """Motion sent ahead of the plan's clock, s (keeps GRBL's planner shallow)."""
+    max_queued_blocks: int = 8
+    """Never more than this many jog blocks in GRBL's planner (uses Bf when reported)."""
+    rx_buffer_bytes: int = P.RX_BUFFER_BYTES
+    """GRBL's serial receive buffer; lines in flight never exceed rx_buffer_bytes - 1."""
+    banner_timeout_s: float = 2.5
+    """Wait for the banner after opening (DTR reset) or a soft reset, s."""
+    reset_on_connect: str = "auto"
+    """'auto' (soft reset at once on pseudo-terminals and sockets, else wait for the DTR-reset
+    banner and soft-reset if none), 'wait', 'soft' or 'none' (assume a running controller)."""
+    reply_timeout_s: float = 2.0
+    """A line without `ok`/`error` after this long is a fault, s."""
+    homing_timeout_s: float = 120.0
+    """`$H` may take this long, s."""
+    status_timeout_s: float = 0.6
+    """No status report for this long (outside homing) is a fault, s."""
+    stream_watchdog_s: float = 0.5
+    """A path whose next segment is this overdue is cancelled, s."""
+    host_watchdog_s: float | None = None
+    """If set: cancel motion when the host has not called the driver for this long, s."""
+    safe_feed_mm_min: float = 1500.0
+    """Feed of `move_to` when none is given, mm/min."""
+    start_tolerance_mm: float = 1.0
+    """A followed path must start within this distance of the current position, mm."""
+    speed_tolerance: float = 0.05
+    """A path may exceed the machine's max rate by this fraction (resampling), else refused."""
+    envelope_mm: tuple[float, float, float, float] | None = None
+    """Override of the soft-limit box in machine coordinates (else from $130/$131 and $I)."""
+    max_garbage_lines: int = 0
+    """Unparseable lines tolerated after connecting before it is a fault."""
+    idle_settle_s: float = 0.0
+    """`wait_idle` also waits this long after Idle, s."""
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, msg: str) -> None:
+            if not ok:
+                raise GrblConfigError(f"GrblConfig.{name}: {msg}")
+
+        for name in ("poll_hz", "segment_s", "lookahead_s", "banner_timeout_s", "reply_timeout_s",
+                     "homing_timeout_s", "status_timeout_s", "stream_watchdog_s", "safe_feed_mm_min",
+                     "start_tolerance_mm"):
+            v = getattr(self, name)
+            need(isinstance(v, int | float) and math.isfinite(v) and v > 0, name,
+                 f"must be a positive number, got {v!r}")
+        need(self.poll_hz <= 100, "poll_hz", "more than 100 Hz starves the controller")
+        need(self.segment_s >= 0.01, "segment_s", "GRBL needs >= 10 ms per jog block")
+        need(self.lookahead_s >= self.segment_s, "lookahead_s", "must be >= segment_s")
+        need(1 <= self.max_queued_blocks <= P.PLANNER_BLOCKS, "max_queued_blocks",
+             f"must be 1..{P.PLANNER_BLOCKS}")
+        need(32 <= self.rx_buffer_bytes <= 4096, "rx_buffer_bytes", "must be 32..4096")
+        need(self.reset_on_connect in ("auto", "wait", "soft", "none"), "reset_on_connect",
+             "must be 'auto', 'wait', 'soft' or 'none'")
+        need(self.host_watchdog_s is None or self.host_watchdog_s > 0, "host_watchdog_s",
+             "must be positive or None")
+        need(self.speed_tolerance >= 0, "speed_tolerance", "must be >= 0")
+        need(self.max_garbage_lines >= 0, "max_garbage_lines", "must be >= 0")
+        need(self.status_timeout_s > 1.0 / self.poll_hz, "status_timeout_s",
+             "must be longer than one poll period")
+        for name in ("workspace_mm", "envelope_mm"):
+            box = getattr(self, name)
+            if box is not None:
+                need(len(box) == 4 and all(math.isfinite(v) for v in box), name,
+                     "must be four finite numbers x0, y0, x1, y1")
+                need(box[2] > box[0] and box[3] > box[1], name, f"is empty: {box!r}")
+
+
+@dataclass(frozen=True)
+class GrblLimits:
+    """What the planner may ask of this machine (satisfies hapctl.devices.GantryLimits)."""
+
+    vmax_mm_s: tuple[float, float]
+    amax_mm_s2: tuple[float, float]
+    workspace_mm: tuple[float, float, float, float]
+
+
+@dataclass(slots=True)
+class GrblCommand:
+    """One motion line as sent (satisfies hapctl.devices.GantryCommand)."""
+
+    t_host_s: float  # host time the line was written
+    t_due_s: float  # host time the plan meant the machine to reach (x_mm, y_mm)
+    x_mm: float
+    y_mm: float
+    feed_mm_min: float
+    line: str
+    t_ack_s: float = math.nan  # host time of its `ok`
+
+
+@dataclass(frozen=True, slots=True)
+class GrblStatus:
+    """One status report (satisfies hapctl.devices.GantryStatus). Positions in the scene (work)
+    frame, mm."""
+
+    t_host_s: float  # host receive time
+    state: str
+    x_mm: float
+    y_mm: float
+    z_mm: float
+    feed_mm_min: float
+    substate: int | None = None
+    planner_free: int | None = None
+    rx_free: int | None = None
+    raw: str = ""
+
+
+@dataclass(frozen=True)
+class TrackingStats:
+    """Commanded versus reported position over a followed path."""
+
+    n_reports: int
+    rms_mm: float
+    max_mm: float
+    p95_mm: float
+    lag_s: float  # the delay of reported behind plan that minimises the RMS error
+    rms_at_lag_mm: float
+    duration_s: float  # from the first segment sent to Idle
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass
+class _Pending:
+    line: str
+    nbytes: int
+    t_sent: float
+    kind: str  # "motion", "command", "setting"
+    record: GrblCommand | None = None
+    done: threading.Event = field(default_factory=threading.Event)
+    reply: P.Reply | None = None
+    captured: list[P.Reply] = field(default_factory=list)
+    timeout_s: float = 2.0
+
+
+class _ResetWhileWaiting(GrblProtocolError):
+    pass
+
+
+def _is_pty(port: str) -> bool:
+    return port.startswith("/dev/pts/") or "://" in port
+
+
+def tracking_stats(
+    t_plan: np.ndarray,
+    x_plan: np.ndarray,
+    y_plan: np.ndarray,
+    t0_host_s: float,
+    status: Sequence[Any],
+    *,
+    t_end_host_s: float | None = None,
+    max_lag_s: float = 0.5,
+) -> TrackingStats:
+    """Error between the plan (times from 0, started at host time t0) and status reports."""
+    t_rep = np.array([s.t_host_s for s in status], dtype=float)
+    if t_end_host_s is None:
+        t_end_host_s = t0_host_s + float(t_plan[-1])
+    keep = (t_rep >= t0_host_s) & (t_rep <= t_end_host_s)
+    t_rep = t_rep[keep]
+    xr = np.array([s.x_mm for s in status], dtype=float)[keep]
+    yr = np.array([s.y_mm for s in status], dtype=float)[keep]
+    duration = t_end_host_s - t0_host_s
+    if t_rep.size == 0:
+        nan = math.nan
+        return TrackingStats(0, nan, nan, nan, nan, nan, duration)
+
+    def err(lag: float) -> np.ndarray:
+        tt = t_rep - t0_host_s - lag
+        return np.hypot(xr - np.interp(tt, t_plan, x_plan), yr - np.interp(tt, t_plan, y_plan))
+
+    e0 = err(0.0)
+    lags = np.arange(0.0, max_lag_s + 1e-9, 0.005)
+    rms = np.array([np.sqrt(np.mean(err(lag) ** 2)) for lag in lags])
+    best = int(np.argmin(rms))
+    return TrackingStats(
+        n_reports=int(t_rep.size),
+        rms_mm=float(np.sqrt(np.mean(e0**2))),
+        max_mm=float(e0.max()),
+        p95_mm=float(np.percentile(e0, 95)),
+        lag_s=float(lags[best]),
+        rms_at_lag_mm=float(rms[best]),
+        duration_s=float(duration),
+    )
+
+
+def plan_segments(
+    t_s: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, segment_s: float, min_step_mm: float = 0.002
+) -> list[tuple[float, float, float, float, float]]:
+    """Cut a path into jog segments of about `segment_s`: (t_start, t_end, x_end, y_end, feed).
+
+    Segments too short for GRBL's resolution are merged into the next; the feed of each is its
+    length over its duration (mm/min), at least GRBL's minimum of 1 mm/min."""
+    t = np.asarray(t_s, dtype=float) - float(t_s[0])
+    total = float(t[-1])
+    n = max(1, math.ceil(total / segment_s - 1e-9))
+    tk = np.linspace(0.0, total, n + 1)
+    xk = np.interp(tk, t, x_mm)
+    yk = np.interp(tk, t, y_mm)
+    segs: list[tuple[float, float, float, float, float]] = []
+    t_start, x0, y0 = 0.0, float(xk[0]), float(yk[0])
+    for i in range(1, n + 1):
+        d = math.hypot(xk[i] - x0, yk[i] - y0)
+        if d < min_step_mm and i < n:
+            continue
+        if d < min_step_mm:  # a final stretch at rest: nothing to send
+            break
+        dt = float(tk[i]) - t_start
+        feed = max(1.0, d / dt * 60.0)
+        segs.append((t_start, float(tk[i]), float(xk[i]), float(yk[i]), feed))
+        t_start, x0, y0 = float(tk[i]), float(xk[i]), float(yk[i])
+    return segs
+
+
+class Grbl:
+    """A GRBL 1.1 gantry. Satisfies hapctl.devices.Gantry structurally.
+
+    `Grbl(transport, config)` then `connect()` (or use `Grbl.open(port)` / a `with` block).
+    """
+
+    def __init__(
+        self,
+        transport: Any,
+        config: GrblConfig | None = None,
+        *,
+        port_name: str = "",
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.transport = transport
+        self.config = config or GrblConfig()
+        self.port_name = port_name
+        self._clock = clock
+        self._wlock = threading.Lock()
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self._pending: collections.deque[_Pending] = collections.deque()
+        self._status_buf: list[GrblStatus] = []
+        self._command_buf: list[GrblCommand] = []
+        self._follow_status: list[GrblStatus] = []
+        self._messages: collections.deque[tuple[float, str]] = collections.deque(maxlen=200)
+        self._fault: GrblFault | None = None
+        self._fault_raised = False
+        self._stop_done = threading.Event()
+        self._closing = False
+        self._connected = False
+        self._banner: P.Banner | None = None
+        self._banner_event = threading.Event()
+        self._expect_banner = False
+        self._reader: threading.Thread | None = None
+        self._poller: threading.Thread | None = None
+        self._streamer: threading.Thread | None = None
+        self._stream_cancel = threading.Event()
+        self._homing = False
+        self._line_no = 0  # received-line counter (wire order)
+        self._last_ok_line_no = -1
+        self._last_status: GrblStatus | None = None
+        self._last_status_line_no = -1
+        self._last_status_planner_free: int | None = None
+        self._acks_since_status = 0
+        self._t_last_status = math.nan
+        self._t_last_host_call = clock()
+        self._wco: tuple[float, float, float] | None = None
+        self._garbage = 0
+        self.n_garbage_lines = 0
+        self.settings: P.MachineSettings | None = None
+        self.build_options: P.BuildOptions | None = None
+        self.build_version: P.Version | None = None
+        self.alarm_on_connect = False
+        self._alarm_expected = False  # in Alarm by reset/power-up: refuse motion, do not latch
+        self._first_status_pending = True
+        self._planner_blocks = P.PLANNER_BLOCKS
+        self._limits: GrblLimits | None = None
+        self._envelope_machine: tuple[float, float, float, float] | None = None
+        self._follow_plan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._follow_t0 = math.nan
+        self._follow_t_end = math.nan
+        self._motion_active = False
+        self.last_tracking: TrackingStats | None = None
+
+    # ------------------------------------------------------------------ opening / closing
+
+    @classmethod
+    def open(cls, port: str, config: GrblConfig | None = None, baudrate: int = 115200) -> Grbl:
+        """Open a serial port (path or pyserial URL) and connect."""
+        from rig.transport import SerialTransport
+
+        transport = SerialTransport(port, baudrate)
+        dev = cls(transport, config, port_name=port)
+        try:
+            dev.connect()
+        except BaseException:
+            dev.close()
+            raise
+        return dev
+
+    def __enter__(self) -> Grbl:
+        if not self._connected:
+            self.connect()
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        try:
+            if self._connected and self._fault is None:
+                self.stop()
+        finally:
+            self.close()
+
+    def connect(self) -> None:
+        """Reset handling, firmware check, `$$` -> limits, first status, start polling."""
+        cfg = self.config
+        self._reader = threading.Thread(target=self._read_loop, name="grbl-reader", daemon=True)
+        self._reader.start()
+        mode = cfg.reset_on_connect
+        if mode == "auto":
+            mode = "soft" if _is_pty(self.port_name) else "wait"
+        if mode == "wait":
+            if not self._banner_event.wait(cfg.banner_timeout_s):
+                mode = "soft"
+        if mode == "soft":
+            self._soft_reset_and_wait()
+        self._raise_fault()
+        self._sync()
+        if mode != "none":
+            assert self._banner is not None
+            if not P.supported_version(self._banner.version):
+                raise GrblFirmwareError(
+                    f"{self.port_name or 'controller'} runs Grbl {self._banner.version}; "
+                    "this driver speaks GRBL 1.1 only"
+                )
+        settings = [r for r in self.query("$$") if isinstance(r, P.Setting)]
+        ms = P.MachineSettings.from_replies(settings)
+        try:
+            ms.check_complete()
+        except KeyError as exc:
+            raise GrblFirmwareError(f"incomplete $$ settings: {exc.args[0]}") from None
+        self.settings = ms
+        try:
+            info = self.query("$I")
+        except GrblError:
+            info = []  # a controller without $I: assume no build options
+        for r in info:
+            if isinstance(r, P.BuildOptions):
+                self.build_options = r
+            elif isinstance(r, P.Version):
+                self.build_version = r
+        if self.build_options is not None and self.build_options.planner_blocks:
+            self._planner_blocks = self.build_options.planner_blocks
+        self._connected = True
+        self._poller = threading.Thread(target=self._poll_loop, name="grbl-poller", daemon=True)
+        self._poller.start()
+        self._wait_first_status()
+        self._limits = self._derive_limits()
+
+    def _soft_reset_and_wait(self) -> None:
+        self._banner_event.clear()
+        self._banner = None
+        with self._lock:
+            self._expect_banner = True
+        self._write(P.SOFT_RESET)
+        if not self._banner_event.wait(self.config.banner_timeout_s):
+            self._raise_fault()
+            raise GrblTimeout(
+                f"no GRBL banner from {self.port_name or 'the controller'} within "
+                f"{self.config.banner_timeout_s:.1f} s of a soft reset (wrong port or baud rate?)"
+            )
+
+    def _sync(self, attempts: int = 3) -> None:
+        """An empty line answered by `ok`: the controller is past any reset still in flight (a
+        banner from before the soft reset can arrive after it)."""
+        for _ in range(attempts):
+            p = self._send_line("", "command", timeout_s=1.0)
+            try:
+                self._await(p)
+                return
+            except _ResetWhileWaiting:
+                continue
+        raise GrblProtocolError("the controller keeps resetting while connecting")
+
+    def _wait_first_status(self) -> None:
+        deadline = self._clock() + max(1.0, 4.0 / self.config.poll_hz)
+        with self._cond:
+            while self._last_status is None or self._wco is None:
+                self._raise_fault()
+                left = deadline - self._clock()
+                if left <= 0:
+                    break
+                self._cond.wait(min(left, 0.05))
+        if self._last_status is None:
+            raise GrblTimeout("no status report after connecting")
+        if self._wco is None:
+            log.warning("no WCO in the first status reports: assuming work offset 0")
+            self._wco = (0.0, 0.0, 0.0)
+        if self._last_status.state == "Alarm":
+            self.alarm_on_connect = True
+            self._alarm_expected = True
+
+    def _derive_limits(self) -> GrblLimits:
+        ms = self.settings
+        assert ms is not None
+        force_origin = bool(self.build_options and "Z" in self.build_options.codes)
+        env_m = self.config.envelope_mm or P.machine_envelope_mm(ms, force_origin)
+        self._envelope_machine = env_m
+        wco = self._wco or (0.0, 0.0, 0.0)
+        env = (env_m[0] - wco[0], env_m[1] - wco[1], env_m[2] - wco[0], env_m[3] - wco[1])
+        eps = 1e-6
+        if self.config.workspace_mm is not None:
+            ws = self.config.workspace_mm
+            if ws[0] < env[0] - eps or ws[1] < env[1] - eps or ws[2] > env[2] + eps or ws[3] > env[3] + eps:
+                raise GrblConfigError(
+                    f"workspace {ws} (scene/work frame) is outside the machine's travel {env} "
+                    f"($130/$131 with work offset {wco[:2]})"
+                )
+        else:
+            ws = (max(TOKEN_MM[0], env[0]), max(TOKEN_MM[1], env[1]),
+                  min(TOKEN_MM[2], env[2]), min(TOKEN_MM[3], env[3]))
+            if not (ws[2] > ws[0] and ws[3] > ws[1]):
+                raise GrblConfigError(
+                    f"the 145 mm token does not overlap the machine's travel {env} in the work "
+                    "frame: set the G54 zero at the token's lower-left corner, or give workspace_mm"
+                )
+        vmax = ms.vmax_mm_s
+        amax = ms.amax_mm_s2
+        if not all(v > 0 for v in (*vmax, *amax)):
+            raise GrblConfigError(f"$110/$111 and $120/$121 must be positive, got {vmax}, {amax}")
+        return GrblLimits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace_mm=tuple(float(v) for v in ws))  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        """Stop the threads and close the transport (does not move the machine)."""
+        self._closing = True
+        self._stream_cancel.set()
+        for th in (self._streamer, self._poller):
+            if th is not None and th is not threading.current_thread():
+                th.join(timeout=2.0)
+        try:
+            self.transport.close()
+        except Exception:
+            pass
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(timeout=2.0)
+        self._connected = False
+        with self._cond:
+            self._cond.notify_all()
+
+    # ------------------------------------------------------------------ Gantry protocol
+
+    @property
+    def limits(self) -> GrblLimits:
+        if self._limits is None:
+            raise GrblConfigError("not connected: limits come from the machine's $$ settings")
+        return self._limits
+
+    @property
+    def envelope_mm(self) -> tuple[float, float, float, float]:
+        """The machine's travel in the scene (work) frame."""
+        env = self._envelope_machine
+        wco = self._wco or (0.0, 0.0, 0.0)
+        if env is None:
+            raise GrblConfigError("not connected")
+        return (env[0] - wco[0], env[1] - wco[1], env[2] - wco[0], env[3] - wco[1])
+
+    def position_mm(self) -> tuple[float, float]:
+        self._host_call()
+        st = self._last_status
+        if st is None:
+            raise GrblConfigError("no status report received yet")
+        return st.x_mm, st.y_mm
+
+    @property
+    def state(self) -> str:
+        st = self._last_status
+        return st.state if st is not None else "Unknown"
+
+    @property
+    def last_status(self) -> GrblStatus | None:
+        return self._last_status
+
+    @property
+    def fault(self) -> GrblFault | None:
+        return self._fault
+
+    def drain_status(self) -> list[GrblStatus]:
+        self._host_call()
+        with self._lock:
+            out, self._status_buf = self._status_buf, []
+        return out
+
+    def drain_commands(self) -> list[GrblCommand]:
+        self._host_call()
+        with self._lock:
+            out, self._command_buf = self._command_buf, []
+        return out
+
+    def messages(self) -> list[tuple[float, str]]:
+        """Feedback messages ([MSG:...] and the like) received, with host times."""
+        with self._lock:
+            return list(self._messages)
+
+    def busy(self) -> bool:
+        """True while a path or move is executing. Raises the latched fault, if any."""
+        self._host_call()
+        self._raise_fault()
+        with self._lock:
+            return self._busy_locked()
+
+    def _busy_locked(self) -> bool:
+        if self._streamer is not None and self._streamer.is_alive():
+            return True
+        if any(p.kind == "motion" for p in self._pending):
+            return True
+        st = self._last_status
+        if st is None:
+            return True
+        if self._last_status_line_no < self._last_ok_line_no:
+            return True  # no report generated after the last motion's ok yet
+        return st.state in P.MOVING_STATES or (st.state == "Hold" and st.substate == 1)
+
+    def wait(self, timeout_s: float | None = None) -> None:
+        """Block until not busy; raises the latched fault, or GrblTimeout."""
+        deadline = None if timeout_s is None else self._clock() + timeout_s
+        with self._cond:
+            while True:
+                self._host_call()
+                self._raise_fault()
+                if not self._busy_locked():
+                    break
+                if deadline is not None and self._clock() > deadline:
+                    raise GrblTimeout(f"machine still busy after {timeout_s:.1f} s")
+                self._cond.wait(0.05)
+        if self.config.idle_settle_s > 0:
+            time.sleep(self.config.idle_settle_s)
+
+    wait_idle = wait
+
+    def move_to(self, x_mm: float, y_mm: float, feed_mm_min: float | None = None) -> None:
+        """Start a straight jog to (x, y) in the scene frame; returns once the line is written."""
+        self._host_call()
+        self._raise_fault()
+        feed = self.config.safe_feed_mm_min if feed_mm_min is None else float(feed_mm_min)
+        if not (math.isfinite(feed) and feed > 0):
+            raise PathError(f"feed must be a positive number of mm/min, got {feed_mm_min!r}")
+        vmax = min(self.limits.vmax_mm_s) * 60.0
+        feed = min(feed, vmax)
+        self._check_target(x_mm, y_mm)
+        self._require_no_stream()
+        self._require_motion_allowed()
+        x0, y0 = self.position_mm()
+        dist = math.hypot(x_mm - x0, y_mm - y0)
+        line = P.jog_line(x_mm, y_mm, feed)
+        t = self._clock()
+        duration = _move_time(dist, feed / 60.0, min(self.limits.amax_mm_s2))
+        rec = GrblCommand(t, t + duration, float(x_mm), float(y_mm), feed, line)
+        with self._lock:
+            self._motion_active = True
+        self._send_line(line, "motion", rec, due_after_s=duration)
+
+    def follow(self, t_s: Any, x_mm: Any, y_mm: Any) -> None:
+        """Start following a planned path (times from 0) as short `$J=` segments; returns at once."""
+        self._host_call()
+        self._raise_fault()
+        self._require_no_stream()
+        self._require_motion_allowed()
+        with self._lock:
+            if self._busy_locked():
+                raise PathError("the machine is still moving: wait() before following a path")
+        t, x, y = self._check_path(t_s, x_mm, y_mm)
+        segs = plan_segments(t, x, y, self.config.segment_s)
+        self._stream_cancel.clear()
+        with self._lock:
+            self._follow_plan = (t - t[0], x, y)
+            self._follow_status = []
+            self._follow_t0 = math.nan
+            self._follow_t_end = math.nan
+            self._motion_active = True
+            self.last_tracking = None
+        self._streamer = threading.Thread(
+            target=self._stream_loop, args=(segs,), name="grbl-streamer", daemon=True
+        )
+        self._streamer.start()
+
+    def stop(self) -> None:
+        """Cancel motion: jog cancel (decelerates within the limits, flushes GRBL's queue)."""
+        self._host_call()
+        self._stream_cancel.set()
+        if self._streamer is not None and self._streamer is not threading.current_thread():
+            self._streamer.join(timeout=2.0)
+        if self._closing or isinstance(self._fault, GrblDisconnected):
+            return
+        try:
+            self._write(P.JOG_CANCEL)
+            self._wait_pending_resolved(0.5)
+            self._write(P.JOG_CANCEL)  # lines that were still in GRBL's receive buffer
+        except GrblDisconnected:
+            return
+        with self._lock:
+            self._motion_active = False
+
+    def tracking(self) -> TrackingStats | None:
+        """Tracking statistics of the last followed path (None before one finished)."""
+        with self._lock:
+            plan = self._follow_plan
+            if plan is None or math.isnan(self._follow_t0):
+                return None
+            t_end = self._follow_t_end
+            if math.isnan(t_end):
+                t_end = self._clock()
+            status = list(self._follow_status)
+        return tracking_stats(plan[0], plan[1], plan[2], self._follow_t0, status,
+                              t_end_host_s=t_end)
+
+    # ------------------------------------------------------------------ machine commands
+
+    def command(self, line: str, timeout_s: float | None = None) -> list[P.Reply]:
+        """Send one line, wait for its reply; returns the push messages it produced.
+        An `error:N` raises GrblError (not latched: the machine was not moving)."""
+        return self.query(line, timeout_s)
+
+    def query(self, line: str, timeout_s: float | None = None) -> list[P.Reply]:
+        self._host_call()
+        self._raise_fault()
+        self._wait_pending_resolved(self.config.reply_timeout_s)
+        p = self._send_line(line, "command", timeout_s=timeout_s)
+        return self._await(p)
+
+    def set_setting(self, number: int, value: float) -> None:
+        """`$x=val`, sent alone and awaited (EEPROM writes drop serial bytes)."""
+        line = P.setting_line(number, value)
+        self._require_no_stream()
+        if self.state not in ("Idle", "Alarm"):
+            raise GrblConfigError(f"settings can only be written when Idle, not {self.state}")
+        self.query(line)
+        settings = [r for r in self.query("$$") if isinstance(r, P.Setting)]
+        self.settings = P.MachineSettings.from_replies(settings)
+        self._limits = self._derive_limits()
+
+    def feed_hold(self) -> None:
+        self._write(P.FEED_HOLD)
+
+    def resume(self) -> None:
+        """Cycle start `~` (after a feed hold)."""
+        self._write(P.CYCLE_START)
+
+    def jog_cancel(self) -> None:
+        self._write(P.JOG_CANCEL)
+
+    def unlock(self) -> None:
+        """`$X`: leave the Alarm state (position may be lost; homing is better)."""
+        self.query("$X")
+        self._wait_fresh_status()
+
+    def _wait_fresh_status(self, timeout_s: float = 1.0) -> None:
+        """Wait for a status report generated after everything received so far."""
+        with self._cond:
+            mark = self._line_no
+            deadline = self._clock() + timeout_s
+            while self._last_status_line_no <= mark:
+                self._raise_fault()
+                if self._clock() > deadline:
+                    raise GrblTimeout("no status report after the command")
+                self._cond.wait(0.02)
+
+    def home(self) -> None:
+        """`$H`: run the homing cycle (blocks until done)."""
+        with self._lock:
+            self._homing = True
+        try:
+            self.query("$H", timeout_s=self.config.homing_timeout_s)
+        finally:
+            with self._lock:
+                self._homing = False
+                self._t_last_status = self._clock()
+        self._wait_fresh_status()
+
+    def check_mode(self, enable: bool) -> None:
+        """`$C` toggles check mode; leaving it soft-resets the controller."""
+        in_check = self.state == "Check"
+        if enable == in_check:
+            return
+        if not enable:
+            self._banner_event.clear()
+            with self._lock:
+                self._expect_banner = True
+        self.query("$C")
+        if not enable and not self._banner_event.wait(self.config.banner_timeout_s):
+            raise GrblTimeout("no banner after leaving check mode")
+        self._wait_state(lambda s: (s == "Check") == enable, 2.0)
+
+    def reset(self) -> None:
+        """Soft reset (0x18): stops at once (ALARM:3 if moving), flushes everything, clears a
+        latched fault."""
+        self._stream_cancel.set()
+        if self._streamer is not None and self._streamer is not threading.current_thread():
+            self._streamer.join(timeout=2.0)
+        with self._lock:
+            self._pending.clear()
+            self._alarm_expected = True  # until a report after the reset says otherwise
+            self._first_status_pending = True
+            self._t_last_status = self._clock()
+            self._fault = None
+            self._fault_raised = False
+            self._motion_active = False
+            self._wco = None
+            self._cond.notify_all()
+        self._soft_reset_and_wait()
+        with self._cond:
+            self._last_status = None
+            deadline = self._clock() + 1.0
+            while self._last_status is None and self._clock() < deadline:
+                self._cond.wait(0.05)
+        if self._wco is None:
+            self._wco = (0.0, 0.0, 0.0)
+
+    def clear_fault(self) -> None:
+        """Forget a latched fault (after the user has dealt with it); the machine stays held."""
+        with self._lock:
+            self._fault = None
+            self._fault_raised = False
+
+    def _wait_state(self, pred: Callable[[str], bool], timeout_s: float) -> None:
+        deadline = self._clock() + timeout_s
+        with self._cond:
+            while not (self._last_status is not None and pred(self._last_status.state)):
+                self._raise_fault()
+                if self._clock() > deadline:
+                    raise GrblTimeout(f"machine did not reach the expected state (is {self.state})")
+                self._cond.wait(0.05)
+
+    # ------------------------------------------------------------------ checks
+
+    def _host_call(self) -> None:
+        self._t_last_host_call = self._clock()
+
+    def _raise_fault(self) -> None:
+        f = self._fault
+        if f is not None:
+            self._fault_raised = True
+            raise f
+
+    def _require_motion_allowed(self) -> None:
+        st = self._last_status
+        if st is not None and st.state == "Alarm":
+            raise GrblAlarm(None, "the machine is in the Alarm state: home ($H) or unlock ($X) first")
+        if st is not None and st.state in ("Hold", "Door", "Sleep", "Home"):
+            raise GrblFault(f"the machine is in the {st.state} state: resume() or reset() first")
+
+    def _require_no_stream(self) -> None:
+        if self._streamer is not None and self._streamer.is_alive():
+            raise PathError("a path is still being followed: stop() it or wait() first")
+
+    def _check_target(self, x: float, y: float, where: str = "target") -> None:
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise WorkspaceError(f"{where} ({x!r}, {y!r}) is not finite")
+        x0, y0, x1, y1 = self.limits.workspace_mm
+        eps = 1e-6
+        if not (x0 - eps <= x <= x1 + eps and y0 - eps <= y <= y1 + eps):
+            raise WorkspaceError(
+                f"{where} ({x:.3f}, {y:.3f}) mm is outside the workspace "
+                f"x {x0:g}..{x1:g}, y {y0:g}..{y1:g} mm; nothing was sent"
+            )
+
+    def _check_path(self, t_s: Any, x_mm: Any, y_mm: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        try:
+            t = np.asarray(t_s, dtype=float)
+            x = np.asarray(x_mm, dtype=float)
+            y = np.asarray(y_mm, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise PathError(f"path arrays must be numeric: {exc}") from None
+        if t.ndim != 1 or x.shape != t.shape or y.shape != t.shape:
+            raise PathError(f"t, x, y must be 1-d of one length, got {t.shape}, {x.shape}, {y.shape}")
+        if t.size < 2:
+            raise PathError("a path needs at least two points")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            raise PathError("path contains NaN or infinite values")
+        if not np.all(np.diff(t) > 0):
+            i = int(np.argmax(~(np.diff(t) > 0)))
+            raise PathError(f"path times must increase strictly (t[{i}]={t[i]}, t[{i + 1}]={t[i + 1]})")
+        x0, y0, x1, y1 = self.limits.workspace_mm
+        out = (x < x0 - 1e-6) | (x > x1 + 1e-6) | (y < y0 - 1e-6) | (y > y1 + 1e-6)
+        if out.any():
+            i = int(np.argmax(out))
+            self._check_target(float(x[i]), float(y[i]), where=f"path point {i}")
+        vx = np.abs(np.diff(x) / np.diff(t))
+        vy = np.abs(np.diff(y) / np.diff(t))
+        vmax = self.limits.vmax_mm_s
+        tol = 1.0 + self.config.speed_tolerance
+        for axis, v, vm in (("x", vx, vmax[0]), ("y", vy, vmax[1])):
+            if v.max() > vm * tol:
+                i = int(np.argmax(v))
+                raise PathError(
+                    f"path needs {v[i]:.1f} mm/s on {axis} between points {i} and {i + 1}; "
+                    f"the machine is set to {vm:.1f} mm/s (${110 if axis == 'x' else 111})"
+                )
+        px, py = self.position_mm()
+        d = math.hypot(x[0] - px, y[0] - py)
+        if d > self.config.start_tolerance_mm:
+            raise PathError(
+                f"path starts at ({x[0]:.2f}, {y[0]:.2f}) mm but the machine is at "
+                f"({px:.2f}, {py:.2f}) mm ({d:.2f} mm away): move_to() the start first"
+            )
+        return t, x, y
+
+    # ------------------------------------------------------------------ sending
+
+    def _write(self, data: bytes) -> None:
+        err: GrblDisconnected | None = None
+        with self._wlock:
+            try:
+                self.transport.write(data)
+            except (TransportClosed, OSError) as exc:
+                err = GrblDisconnected(f"{self.port_name or 'GRBL'}: link lost while writing: {exc}")
+                cause: BaseException = exc
+        if err is not None:  # outside the write lock (lock order: state lock, then write lock)
+            self._set_fault(err, stop=False)
+            raise err from cause
+
+    def _room(self) -> int:
+        used = sum(p.nbytes for p in self._pending)
+        return self.config.rx_buffer_bytes - 1 - used
+
+    def _send_line(
+        self,
+        line: str,
+        kind: str,
+        record: GrblCommand | None = None,
+        timeout_s: float | None = None,
+        due_after_s: float | None = None,
+    ) -> _Pending:
+        data = (line + "\n").encode("ascii")
+        if len(data) > self.config.rx_buffer_bytes - 1:
+            raise ValueError(f"line longer than the receive buffer: {line!r}")
+        deadline = self._clock() + self.config.reply_timeout_s
+        with self._cond:
+            while self._room() < len(data):
+                self._raise_fault()
+                if self._clock() > deadline:
+                    oldest = self._pending[0].line if self._pending else "?"
+                    tmo = GrblTimeout(f"no reply to {oldest!r} within {self.config.reply_timeout_s:.1f} s")
+                    self._set_fault(tmo)
+                    raise tmo
+                self._cond.wait(0.01)
+            self._raise_fault()
+            p = _Pending(line, len(data), self._clock(), kind, record,
+                         timeout_s=timeout_s or self.config.reply_timeout_s)
+            self._pending.append(p)
+            with self._wlock:
+                t = self._clock()
+                p.t_sent = t
+                if record is not None:
+                    record.t_host_s = t
+                    if due_after_s is not None:
+                        record.t_due_s = t + due_after_s
+                    self._command_buf.append(record)
+                try:
+                    self.transport.write(data)
+                except (TransportClosed, OSError) as exc:
+                    self._pending.remove(p)
+                    if record is not None:
+                        self._command_buf.remove(record)
+                    err = GrblDisconnected(f"{self.port_name or 'GRBL'}: link lost while writing: {exc}")
+                    self._set_fault(err, stop=False)
+                    raise err from exc
+        return p
+
+    def _await(self, p: _Pending) -> list[P.Reply]:
+        while not p.done.wait(0.02):
+            self._raise_fault()
+            if self._closing:
+                raise GrblDisconnected("driver closed while waiting for a reply")
+            if self._clock() - p.t_sent > p.timeout_s:
+                with self._lock:
+                    if p in self._pending:
+                        self._pending.remove(p)
+                raise GrblTimeout(f"no reply to {p.line!r} within {p.timeout_s:.1f} s")
+        self._raise_fault()
+        if p.reply is None:
+            raise _ResetWhileWaiting(f"the controller reset while {p.line!r} waited for its reply")
+        if isinstance(p.reply, P.ErrorReply):
+            raise GrblError(p.reply.code, p.reply.meaning, p.line)
+        return p.captured
+
+    def _wait_pending_resolved(self, timeout_s: float) -> bool:
+        deadline = self._clock() + timeout_s
+        with self._cond:
+            while self._pending:
+                if self._closing or self._clock() > deadline:
+                    return False
+                if isinstance(self._fault, GrblDisconnected):
+                    return False
+                self._cond.wait(0.01)
+        return True
+
+    def _stream_loop(self, segs: list[tuple[float, float, float, float, float]]) -> None:
+        cfg = self.config
+        try:
+            t0 = self._clock()
+            with self._lock:
+                self._follow_t0 = t0
+            for (ts, te, x, y, feed) in segs:
+                line = P.jog_line(x, y, feed)
+                while True:
+                    if self._stream_cancel.is_set() or self._fault is not None:
+                        return
+                    now = self._clock()
+                    if now - t0 >= ts - cfg.lookahead_s and self._planner_has_room():
+                        break
+                    late = (now - t0) - (ts - cfg.lookahead_s)
+                    if late > cfg.stream_watchdog_s + cfg.lookahead_s:
+                        self._set_fault(GrblWatchdog(
+                            f"jog stream stalled: segment due {late:.2f} s ago not sent "
+                            "(planner full or host too slow)"))
+                        return
+                    time.sleep(min(0.005, max(0.0, ts - cfg.lookahead_s - (now - t0))) or 0.002)
+                now = self._clock()
+                if (now - t0) - ts > cfg.stream_watchdog_s:
+                    self._set_fault(GrblWatchdog(
+                        f"jog stream fell {(now - t0) - ts:.2f} s behind the plan "
+                        f"(watchdog {cfg.stream_watchdog_s:.2f} s)"))
+                    return
+                rec = GrblCommand(now, t0 + te, x, y, feed, line)
+                self._send_line(line, "motion", rec)
+            # all sent: wait for the machine to come to rest
+            while not self._stream_cancel.is_set() and self._fault is None:
+                with self._lock:
+                    pend = any(p.kind == "motion" for p in self._pending)
+                    st = self._last_status
+                    fresh = self._last_status_line_no > self._last_ok_line_no
+                if not pend and st is not None and fresh and st.state not in P.MOVING_STATES:
+                    break
+                time.sleep(0.01)
+        except GrblFault:
+            return
+        except Exception as exc:  # a bug here must still stop the machine
+            self._set_fault(GrblFault(f"jog streamer failed: {exc!r}"))
+        finally:
+            with self._lock:
+                self._follow_t_end = self._clock()
+                self._motion_active = False
+                self._cond.notify_all()
+            if self._fault is None and self._follow_plan is not None and not math.isnan(self._follow_t0):
+                self.last_tracking = self.tracking()
+
+    def _planner_has_room(self) -> bool:
+        with self._lock:
+            unacked = sum(1 for p in self._pending if p.kind == "motion")
+            if self._last_status_planner_free is None:
+                return unacked < self.config.max_queued_blocks
+            in_planner = self._planner_blocks - self._last_status_planner_free + self._acks_since_status
+            return in_planner + unacked < self.config.max_queued_blocks
+
+    # ------------------------------------------------------------------ faults
+
+    def _set_fault(self, err: GrblFault, stop: bool = True) -> None:
+        with self._cond:
+            if self._fault is not None:
+                return
+            self._fault = err
+            self._stream_cancel.set()
+            self._cond.notify_all()
+            for p in self._pending:
+                p.done.set()
+        log.error("%s", err)
+        if stop and not isinstance(err, GrblDisconnected):
+            th = threading.Thread(target=self._safe_stop, name="grbl-safe-stop", daemon=True)
+            th.start()
+        else:
+            self._stop_done.set()
+
+    def _safe_stop(self) -> None:
+        """Jog cancel, let the lines in flight resolve, jog cancel again, then feed hold."""
+        try:
+            self._write_quiet(P.JOG_CANCEL)
+            deadline = self._clock() + 0.5
+            while self._clock() < deadline:
+                with self._lock:
+                    if not self._pending_unresolved():
+                        break
+                time.sleep(0.01)
+            self._write_quiet(P.JOG_CANCEL)
+            deadline = self._clock() + 1.0
+            while self._clock() < deadline:
+                st = self._last_status
+                if st is None or st.state not in ("Jog", "Run"):
+                    break
+                time.sleep(0.01)
+            self._write_quiet(P.FEED_HOLD)
+        finally:
+            with self._lock:
+                self._motion_active = False
+            self._stop_done.set()
+
+    def _pending_unresolved(self) -> bool:
+        return any(p.reply is None for p in self._pending)
+
+    def _write_quiet(self, data: bytes) -> None:
+        with self._wlock:
+            try:
+                self.transport.write(data)
+            except Exception:
+                pass
+
+    def wait_stopped(self, timeout_s: float = 3.0) -> bool:
+        """After a fault: wait until the stop sequence has been sent."""
+        return self._stop_done.wait(timeout_s)
+
+    # ------------------------------------------------------------------ reading
+
+    def _read_loop(self) -> None:
+        buf = bytearray()
+        while not self._closing:
+            try:
+                data = self.transport.read(256)
+            except (TransportClosed, OSError) as exc:
+                if not self._closing:
+                    self._set_fault(GrblDisconnected(
+                        f"{self.port_name or 'GRBL'}: serial link lost: {exc}"), stop=False)
+                return
+            if not data:
+                continue
+            buf.extend(data)
+            while True:
+                i = buf.find(b"\n")
+                if i < 0:
+                    if len(buf) > 512:  # no newline in 512 bytes: not GRBL talking
+                        self._garbage_line(bytes(buf[:64]), "no line ending")
+                        buf.clear()
+                    break
+                raw = bytes(buf[:i]).rstrip(b"\r")
+                del buf[: i + 1]
+                if raw.strip() == b"":
+                    continue
+                self._handle(raw, self._clock())
+
+    def _garbage_line(self, raw: bytes, why: str) -> None:
+        self.n_garbage_lines += 1
+        if not self._connected:
+            return  # noise before and during the reset: the bootloader, line glitches
+        self._garbage += 1
+        if self._garbage > self.config.max_garbage_lines:
+            self._set_fault(GrblProtocolError(f"garbage on the line ({why}): {raw[:60]!r}"))
+
+    def _handle(self, raw: bytes, t: float) -> None:
+        try:
+            reply = P.parse_line(raw)
+        except P.GrblParseError as exc:
+            self._garbage_line(raw, str(exc))
+            return
+        with self._cond:
+            self._line_no += 1
+            n = self._line_no
+            if isinstance(reply, P.Status):
+                self._on_status(reply, raw, t, n)
+            elif isinstance(reply, P.Ok | P.ErrorReply):
+                self._on_response(reply, t, n)
+            elif isinstance(reply, P.AlarmReply):
+                self._messages.append((t, f"ALARM:{reply.code}"))
+                if self._connected and not self._expect_banner:
+                    self._set_fault(GrblAlarm(reply.code, reply.meaning))
+                else:  # before connecting or during a reset: the state says what to do
+                    self._alarm_expected = True
+            elif isinstance(reply, P.Banner):
+                self._on_banner(reply)
+            else:
+                if isinstance(reply, P.Message):
+                    self._messages.append((t, reply.text))
+                if self._pending and self._pending[0].kind == "command":
+                    self._pending[0].captured.append(reply)
+            self._cond.notify_all()
+
+    def _on_banner(self, reply: P.Banner) -> None:
+        self._banner = reply
+        for p in self._pending:  # a reset flushes GRBL's receive buffer: these get no reply
+            p.done.set()
+        self._pending.clear()
+        self._wco = None
+        if self._expect_banner or not self._connected:
+            self._expect_banner = False
+            self._banner_event.set()
+            return
+        self._banner_event.set()
+        self._set_fault(GrblProtocolError(
+            f"the controller reset unexpectedly ({reply.text!r}): motion and queued lines are lost"
+        ), stop=False)
+
+    def _on_response(self, reply: P.Ok | P.ErrorReply, t: float, n: int) -> None:
+        if not self._pending:
+            if self._connected and self._fault is None:
+                self._set_fault(GrblProtocolError(f"{'ok' if isinstance(reply, P.Ok) else reply} answers no line"))
+            return
+        p = self._pending.popleft()
+        p.reply = reply
+        p.done.set()
+        if isinstance(reply, P.Ok):
+            if p.kind == "motion":
+                self._last_ok_line_no = n
+                self._acks_since_status += 1
+                if p.record is not None:
+                    p.record.t_ack_s = t
+            return
+        if p.kind == "motion":
+            self._last_ok_line_no = n
+            self._set_fault(GrblError(reply.code, reply.meaning, p.line))
+
+    def _on_status(self, st: P.Status, raw: bytes, t: float, n: int) -> None:
+        scale = INCH_MM if (self.settings is not None and self.settings.report_inches) else 1.0
+        if st.wco is not None:
+            self._wco = tuple(v * scale for v in st.wco[:3])  # type: ignore[assignment]
+        wco = self._wco or (0.0, 0.0, 0.0)
+        if st.wpos is not None:
+            pos = tuple(v * scale for v in st.wpos[:3])
+        else:
+            assert st.mpos is not None
+            pos = tuple(v * scale - w for v, w in zip(st.mpos[:3], wco, strict=True))
+        rec = GrblStatus(
+            t_host_s=t,
+            state=st.state,
+            x_mm=pos[0],
+            y_mm=pos[1],
+            z_mm=pos[2],
+            feed_mm_min=(st.feed or 0.0) * scale,
+            substate=st.substate,
+            planner_free=st.planner_free,
+            rx_free=st.rx_free,
+            raw=raw.decode("ascii", "replace"),
+        )
+        self._last_status = rec
+        self._last_status_line_no = n
+        self._t_last_status = t
+        self._last_status_planner_free = st.planner_free
+        self._acks_since_status = 0
+        self._status_buf.append(rec)
+        if self._motion_active or (self._streamer is not None and self._streamer.is_alive()):
+            self._follow_status.append(rec)
+        if self._first_status_pending:
+            self._first_status_pending = False
+            self._alarm_expected = st.state == "Alarm"
+        if st.state == "Alarm":
+            if self._connected and self._fault is None and not self._alarm_expected:
+                self._set_fault(GrblAlarm(None, "the controller reports the Alarm state"))
+        elif self._alarm_expected and not self._expect_banner:
+            self._alarm_expected = False
+
+    # ------------------------------------------------------------------ polling & watchdogs
+
+    def _poll_loop(self) -> None:
+        cfg = self.config
+        period = 1.0 / cfg.poll_hz
+        self._t_last_status = self._clock()
+        next_t = self._clock()
+        while not self._closing:
+            now = self._clock()
+            if now < next_t:
+                time.sleep(min(period, next_t - now))
+                continue
+            next_t += period
+            if next_t < now:
+                next_t = now + period
+            if isinstance(self._fault, GrblDisconnected):
+                return
+            try:
+                self._write(P.STATUS_QUERY)
+            except GrblDisconnected:
+                return
+            self._check_watchdogs(now)
+
+    def _check_watchdogs(self, now: float) -> None:
+        cfg = self.config
+        with self._lock:
+            if self._fault is not None or self._homing or self._expect_banner:
+                return
+            age = now - self._t_last_status
+            oldest = self._pending[0] if self._pending else None
+            moving = self._motion_active or self._busy_locked()
+        if age > cfg.status_timeout_s:
+            self._set_fault(GrblTimeout(
+                f"no status report for {age:.2f} s (limit {cfg.status_timeout_s:.2f} s): "
+                "controller unresponsive"))
+            return
+        if oldest is not None and now - oldest.t_sent > oldest.timeout_s:
+            self._set_fault(GrblTimeout(
+                f"no reply to {oldest.line!r} within {oldest.timeout_s:.1f} s (a lost 'ok'?)"))
+            return
+        if cfg.host_watchdog_s is not None and moving and now - self._t_last_host_call > cfg.host_watchdog_s:
+            self._set_fault(GrblWatchdog(
+                f"host loop silent for {now - self._t_last_host_call:.2f} s while moving "
+                f"(watchdog {cfg.host_watchdog_s:.2f} s)"))
+
+
+def _move_time(dist_mm: float, v_mm_s: float, a_mm_s2: float) -> float:
+    """Duration of a rest-to-rest trapezoidal move."""
+    if dist_mm <= 0:
+        return 0.0
+    d_acc = v_mm_s**2 / a_mm_s2
+    if dist_mm >= d_acc:
+        return dist_mm / v_mm_s + v_mm_s / a_mm_s2
+    return 2.0 * math.sqrt(dist_mm / a_mm_s2)

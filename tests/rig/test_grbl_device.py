@@ -1,0 +1,481 @@
+"""The Grbl device class against fault-injecting fake controllers on real pseudo-terminals.
+
+Every fault test ends in: a stopped machine (the fake received jog cancel, then feed hold, and
+its planner is empty), a clear typed exception, and the records received before the fault."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from hapctl import devices
+from rig.grbl import (
+    Grbl,
+    GrblAlarm,
+    GrblConfig,
+    GrblConfigError,
+    GrblDisconnected,
+    GrblError,
+    GrblFirmwareError,
+    GrblProtocolError,
+    GrblTimeout,
+    GrblWatchdog,
+    PathError,
+    WorkspaceError,
+    plan_segments,
+    tracking_stats,
+)
+from rig.transport import SerialTransport
+from tests.rig.fakes import FakeGrbl
+
+pytestmark = pytest.mark.pty
+
+
+def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+def connect(fake: FakeGrbl, **cfg) -> Grbl:
+    g = Grbl(SerialTransport(fake.port), GrblConfig(**cfg), port_name=fake.port)
+    g.connect()
+    return g
+
+
+@pytest.fixture
+def rig() -> Iterator[tuple[FakeGrbl, Grbl]]:
+    fake = FakeGrbl()
+    g = connect(fake)
+    yield fake, g
+    g.close()
+    fake.close()
+
+
+def path(duration_s: float = 1.5, start=(10.0, 10.0), n: int = 151) -> tuple[np.ndarray, ...]:
+    t = np.linspace(0.0, duration_s, n)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / duration_s)  # starts and ends at rest
+    return t, start[0] + 40.0 * s, start[1] + 25.0 * s
+
+
+def assert_stopped(fake: FakeGrbl) -> None:
+    assert wait_for(fake.saw_cancel_then_hold), f"no jog cancel then hold: {fake.realtime_bytes()!r}"
+    assert wait_for(fake.stopped), f"machine still moving: {fake.state}, {len(fake.blocks)} blocks"
+
+
+def raise_from_busy(g: Grbl, timeout: float = 5.0) -> BaseException:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            g.busy()
+        except Exception as exc:
+            return exc
+        time.sleep(0.01)
+    raise AssertionError("no fault raised")
+
+
+# --- pure helpers -------------------------------------------------------------------------
+
+
+def test_plan_segments_known_answer() -> None:
+    t = np.array([0.0, 1.0])
+    segs = plan_segments(t, np.array([0.0, 60.0]), np.array([0.0, 0.0]), 0.05)
+    assert len(segs) == 20
+    assert all(f == pytest.approx(3600.0) for *_, f in segs)  # 60 mm/s = 3600 mm/min
+    assert segs[-1][1:4] == pytest.approx((1.0, 60.0, 0.0))
+    # a standstill in the middle is not sent; the segment after it keeps the plan's timing
+    t = np.array([0.0, 0.5, 1.5, 2.0])
+    segs = plan_segments(t, np.array([0.0, 10.0, 10.0, 20.0]), np.zeros(4), 0.05)
+    assert all(abs(s[3]) < 1e-12 for s in segs)
+    assert math.fsum(math.hypot(1, 0) * 0 + 1 for _ in segs) == len(segs)
+    ends = [s[2] for s in segs]
+    assert ends == sorted(ends) and ends[-1] == pytest.approx(20.0)
+    jump = [s for s in segs if s[1] - s[0] > 0.06]
+    assert len(jump) == 1 and jump[0][0] == pytest.approx(0.5) and jump[0][1] == pytest.approx(1.55)
+
+
+def test_tracking_stats_finds_a_pure_delay() -> None:
+    class S:
+        def __init__(self, t, x, y):
+            self.t_host_s, self.x_mm, self.y_mm = t, x, y
+
+    t = np.linspace(0, 2, 201)
+    x = 50 + 30 * np.sin(2 * np.pi * t / 2)
+    y = 40 + 20 * np.cos(2 * np.pi * t / 2)
+    lag = 0.08
+    ts = np.arange(0.2, 1.9, 0.05)
+    rep = [S(100.0 + tt, np.interp(tt - lag, t, x), np.interp(tt - lag, t, y)) for tt in ts]
+    st = tracking_stats(t, x, y, 100.0, rep)
+    assert st.lag_s == pytest.approx(lag, abs=0.006)
+    assert st.rms_at_lag_mm < 0.2 < st.rms_mm
+    assert st.n_reports == len(ts)
+
+
+def test_config_is_validated_by_name() -> None:
+    with pytest.raises(GrblConfigError, match="poll_hz"):
+        GrblConfig(poll_hz=0)
+    with pytest.raises(GrblConfigError, match="workspace_mm"):
+        GrblConfig(workspace_mm=(10, 10, 5, 20))
+    with pytest.raises(GrblConfigError, match="lookahead_s"):
+        GrblConfig(segment_s=0.1, lookahead_s=0.05)
+    with pytest.raises(GrblConfigError, match="reset_on_connect"):
+        GrblConfig(reset_on_connect="sometimes")
+
+
+# --- connecting ---------------------------------------------------------------------------
+
+
+def test_connect_reads_settings_limits_and_passes_the_gantry_checker(rig) -> None:
+    _, g = rig
+    assert g.limits.vmax_mm_s == (120.0, 120.0)  # $110 = 7200 mm/min
+    assert g.limits.amax_mm_s2 == (500.0, 500.0)
+    assert g.limits.workspace_mm == (0.0, 0.0, 145.0, 145.0)  # the token inside 200 mm of travel
+    assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
+    assert g.position_mm() == (10.0, 10.0)
+    assert g.build_options is not None and "Z" in g.build_options.codes
+    assert g.settings is not None and g.settings.soft_limits
+    devices.check_gantry(g)
+    assert not g.busy()
+
+
+def test_unknown_firmware_is_refused() -> None:
+    fake = FakeGrbl(banner=b"\r\nGrbl 0.9j ['$' for help]\r\n")
+    try:
+        with pytest.raises(GrblFirmwareError, match=r"0\.9j"):
+            connect(fake)
+    finally:
+        fake.close()
+
+
+def test_a_silent_port_times_out_clearly() -> None:
+    fake = FakeGrbl(silent=True)
+    try:
+        with pytest.raises(GrblTimeout, match="no GRBL banner"):
+            connect(fake, banner_timeout_s=0.3)
+    finally:
+        fake.close()
+
+
+def test_work_offsets_and_negative_machine_space() -> None:
+    """A real X-Carve: machine space [-travel, 0] after homing, G54 zero at the token corner."""
+    for wpos in (False, True):
+        fake = FakeGrbl(force_origin=False, wco=(-190.0, -195.0, 0.0), start=(20.0, 30.0), report_wpos=wpos)
+        g = connect(fake)
+        try:
+            assert g.envelope_mm == (-10.0, -5.0, 190.0, 195.0)
+            assert g.position_mm() == pytest.approx((20.0, 30.0))
+            g.move_to(40.0, 50.0, 6000)
+            g.wait(5)
+            assert g.position_mm() == pytest.approx((40.0, 50.0), abs=1e-3)
+            assert fake.pos[:2] == pytest.approx([-150.0, -145.0], abs=1e-3)
+        finally:
+            g.close()
+            fake.close()
+
+
+def test_workspace_outside_travel_is_refused() -> None:
+    fake = FakeGrbl(travel=(100.0, 100.0))
+    try:
+        with pytest.raises(GrblConfigError, match="outside the machine's travel"):
+            connect(fake, workspace_mm=(0.0, 0.0, 145.0, 145.0))
+    finally:
+        fake.close()
+
+
+# --- motion -------------------------------------------------------------------------------
+
+
+def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
+    fake, g = rig
+    t, x, y = path(1.5)
+    g.follow(t, x, y)
+    g.wait(10)
+    cfg = g.config
+    jogs = fake.jog_lines()
+    assert len(jogs) == pytest.approx(1.5 / cfg.segment_s, abs=1)
+    assert fake.overflow == 0 and fake.max_rx_used <= cfg.rx_buffer_bytes - 1
+    assert fake.max_planner <= cfg.max_queued_blocks
+    cmds = g.drain_commands()
+    status = g.drain_status()
+    assert len(cmds) == len(jogs)
+    assert all(c.t_host_s <= c.t_due_s for c in cmds)
+    assert all(c.t_ack_s >= c.t_host_s for c in cmds)
+    # never more than lookahead of motion sent ahead of the plan's clock
+    t0 = cmds[0].t_host_s
+    lead = [(c.t_due_s - t0) - (c.t_host_s - t0) for c in cmds]
+    assert max(lead) <= cfg.lookahead_s + cfg.segment_s + 0.02
+    assert len(status) >= 1.5 * cfg.poll_hz * 0.7
+    devices.check_gantry(g)
+    stats = g.tracking()
+    assert stats is not None and stats.n_reports >= 20
+    assert stats.rms_at_lag_mm < 0.5  # the fake follows jogs exactly; lag from the lookahead
+    assert g.position_mm() == pytest.approx((x[-1], y[-1]), abs=0.01)
+
+
+def test_targets_outside_the_workspace_are_refused_before_sending(rig) -> None:
+    fake, g = rig
+    with pytest.raises(WorkspaceError, match="outside the workspace"):
+        g.move_to(150.0, 10.0)
+    t, x, y = path(1.0)
+    x = x.copy()
+    x[60] = 146.0
+    with pytest.raises(WorkspaceError, match="path point 60"):
+        g.follow(t, x, y)
+    time.sleep(0.1)
+    assert fake.jog_lines() == []
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda t, x, y: (t, x * np.nan, y), "NaN"),
+    (lambda t, x, y: (t[::-1], x, y), "increase"),
+    (lambda t, x, y: (t / 20, x, y), "mm/s on x"),
+    (lambda t, x, y: (t, x + 5, y), "move_to"),
+    (lambda t, x, y: (t[:1], x[:1], y[:1]), "two points"),
+    (lambda t, x, y: (t, x[:-1], y), "one length"),
+])
+def test_bad_paths_are_refused_before_sending(rig, mutate, match) -> None:
+    fake, g = rig
+    with pytest.raises(PathError, match=match):
+        g.follow(*mutate(*path(1.0)))
+    time.sleep(0.05)
+    assert fake.jog_lines() == []
+
+
+def test_move_to_and_stop(rig) -> None:
+    fake, g = rig
+    g.move_to(100.0, 100.0, 3000)
+    assert g.busy()
+    time.sleep(0.3)
+    g.stop()
+    assert wait_for(fake.stopped)
+    assert wait_for(lambda: not g.busy())
+    x, y = g.position_mm()
+    assert 10.0 < x < 30.0 and x == pytest.approx(y, abs=0.01)
+    assert g.fault is None
+    cmd = g.drain_commands()[0]
+    assert cmd.x_mm == 100.0 and cmd.feed_mm_min == 3000.0
+    assert cmd.t_due_s - cmd.t_host_s == pytest.approx(math.hypot(90, 90) / 50 + 50 / 500, rel=1e-6)
+    # the machine is usable again at once
+    g.move_to(20.0, 20.0, 6000)
+    g.wait(5)
+    assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
+
+
+def test_stop_during_follow(rig) -> None:
+    fake, g = rig
+    t, x, y = path(2.0)
+    g.follow(t, x, y)
+    time.sleep(0.5)
+    g.stop()
+    assert wait_for(fake.stopped, 1.0)
+    assert wait_for(lambda: not g.busy(), 1.0) and g.fault is None
+    n = len(fake.jog_lines())
+    time.sleep(0.3)
+    assert len(fake.jog_lines()) == n  # nothing more was sent
+
+
+def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
+    fake = FakeGrbl(alarm_at_start=True)
+    g = connect(fake)
+    try:
+        assert g.alarm_on_connect and g.state == "Alarm"
+        with pytest.raises(GrblAlarm, match=r"\$H"):
+            g.move_to(20.0, 20.0)
+        assert fake.jog_lines() == []
+        g.unlock()
+        assert wait_for(lambda: g.state == "Idle")
+        g.move_to(20.0, 20.0, 6000)
+        g.wait(5)
+        assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
+        g.home()
+        assert wait_for(lambda: g.position_mm() == (0.0, 0.0))
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_check_mode_and_settings_one_at_a_time(rig) -> None:
+    fake, g = rig
+    g.check_mode(True)
+    assert g.state == "Check"
+    g.query("$J=G21G90X50.000Y50.000F1000.0")  # parsed, not run
+    assert fake.pos[:2] == [10.0, 10.0]
+    g.check_mode(False)
+    assert wait_for(lambda: g.state == "Idle")
+    g.set_setting(110, 6000)
+    assert g.limits.vmax_mm_s[0] == pytest.approx(100.0)
+    assert ("$110=6000" in [line for _, line in fake.received])
+    with pytest.raises(ValueError, match=r"\$999"):
+        g.set_setting(999, 1)
+    with pytest.raises(GrblError) as ei:
+        g.command("$Q")
+    assert ei.value.code == 3 and "not recognized" in ei.value.meaning
+    assert g.fault is None  # a refused command when idle does not latch a fault
+
+
+# --- faults -------------------------------------------------------------------------------
+
+
+def test_soft_limit_refusal_by_the_controller() -> None:
+    """Our workspace wrongly larger than the machine's travel: GRBL answers error:15."""
+    fake = FakeGrbl(travel=(40.0, 200.0))
+    g = connect(fake, envelope_mm=(0.0, 0.0, 200.0, 200.0))
+    try:
+        g.follow(*path(1.5))
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblError) and exc.code == 15
+        assert "exceeds machine travel" in exc.meaning and "$J=" in exc.line
+        assert_stopped(fake)
+        assert g.drain_commands() and g.drain_status()
+        with pytest.raises(GrblError):
+            g.move_to(20, 20)  # latched until cleared
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_alarm_during_a_jog() -> None:
+    fake = FakeGrbl()
+    fake.alarm_on_jog = 12
+    g = connect(fake)
+    try:
+        g.follow(*path(1.5))
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblAlarm) and exc.code == 1 and "Hard limit" in exc.meaning
+        assert_stopped(fake)
+        cmds, status = g.drain_commands(), g.drain_status()
+        assert len(cmds) >= 12 and len(status) >= 4
+        assert all(s.t_host_s <= time.monotonic() for s in status)
+        with pytest.raises(GrblAlarm):
+            g.wait(1)
+        # recovery: a soft reset clears it, unlock, move again
+        g.reset()
+        g.unlock()
+        g.move_to(30.0, 30.0, 6000)
+        g.wait(5)
+        assert g.position_mm() == pytest.approx((30.0, 30.0), abs=1e-3)
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_disconnect_mid_stream() -> None:
+    fake = FakeGrbl()
+    fake.disconnect_on_jog = 8
+    g = connect(fake)
+    try:
+        g.follow(*path(2.0))
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblDisconnected) and isinstance(exc, ConnectionError)
+        assert "link lost" in str(exc)
+        # the machine stops on its own within the shallow queue: GRBL plans to rest at its end
+        cfg = g.config
+        assert fake.queued_at_fault_mm <= cfg.max_queued_blocks * 120.0 * cfg.segment_s
+        assert len(g.drain_commands()) >= 7 and g.drain_status()
+        with pytest.raises(GrblDisconnected):
+            g.move_to(20, 20)
+        g.stop()  # does not hang on a dead port
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_garbage_on_the_line() -> None:
+    fake = FakeGrbl()
+    fake.garbage_on_jog = 5
+    g = connect(fake)
+    try:
+        g.follow(*path(1.5))
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblProtocolError) and "garbage" in str(exc)
+        assert_stopped(fake)
+        assert len(g.drain_commands()) >= 5 and g.drain_status()
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_a_missing_ok() -> None:
+    fake = FakeGrbl()
+    fake.drop_ok_on_jog = 5
+    g = connect(fake, reply_timeout_s=0.4)
+    try:
+        g.follow(*path(2.0))
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblTimeout) and "no reply to '$J=" in str(exc)
+        assert_stopped(fake)
+        assert len(g.drain_commands()) >= 5
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_an_unexpected_controller_reset() -> None:
+    fake = FakeGrbl()
+    fake.reset_on_jog = 5
+    g = connect(fake)
+    try:
+        g.follow(*path(1.5))
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblProtocolError) and "reset unexpectedly" in str(exc)
+        assert wait_for(fake.stopped)
+        assert g.drain_commands()
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_status_reports_stop_coming() -> None:
+    fake = FakeGrbl()
+    g = connect(fake, status_timeout_s=0.3)
+    try:
+        g.follow(*path(2.0))
+        time.sleep(0.3)
+        fake.freeze_status = True
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblTimeout) and "no status report" in str(exc)
+        assert_stopped(fake)
+        assert g.drain_status()
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_host_watchdog() -> None:
+    fake = FakeGrbl()
+    g = connect(fake, host_watchdog_s=0.3)
+    try:
+        g.follow(*path(3.0))
+        time.sleep(0.7)  # the host loop "hangs": no calls into the driver
+        assert g.fault is not None
+        exc = raise_from_busy(g)
+        assert isinstance(exc, GrblWatchdog) and "host loop silent" in str(exc)
+        assert_stopped(fake)
+        assert g.drain_commands()
+    finally:
+        g.close()
+        fake.close()
+
+
+def test_context_manager_stops_on_exception() -> None:
+    fake = FakeGrbl()
+    g = Grbl(SerialTransport(fake.port), GrblConfig(), port_name=fake.port)
+    try:
+        with pytest.raises(KeyError), g:
+            g.follow(*path(3.0))
+            time.sleep(0.3)
+            raise KeyError("the host loop failed")
+        assert b"\x85" in fake.realtime_bytes()
+        assert wait_for(fake.stopped, 1.0)
+        n = len(fake.jog_lines())
+        time.sleep(0.2)
+        assert len(fake.jog_lines()) == n
+    finally:
+        fake.close()
