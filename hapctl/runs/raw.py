@@ -154,14 +154,19 @@ def plain(value: Any, where: str) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, np.ndarray):
-        if value.dtype.kind not in "biuf":
+        kind = value.dtype.kind
+        if kind not in "biuf":
             raise DataError(f"{where}: arrays must be numeric, got dtype {value.dtype}")
-        return plain(value.tolist(), where)
+        if kind == "f" and not np.isfinite(value).all():
+            return plain(value.tolist(), where)  # NaN/inf -> None, element by element
+        return value.tolist()
     if isinstance(value, np.generic):
         return plain(value.item(), where)
     if isinstance(value, bytes | bytearray | memoryview):
         return base64.b64encode(bytes(value)).decode("ascii")
     if isinstance(value, list | tuple):
+        if all(type(v) is int for v in value):  # the common case (counts): nothing to convert
+            return list(value)
         return [plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
     if isinstance(value, Mapping):
         out = {}
@@ -239,20 +244,24 @@ class _Sink:
             del self._buf[:done]
         self._unsynced = True
 
-    def sync(self) -> None:
-        self.flush()
-        if self._unsynced:
+    def fsync(self) -> None:
+        """fsync what was handed to the OS (does not touch the buffer: no lock needed against
+        writers, only against `close`)."""
+        if self._unsynced and self._fd >= 0:
+            self._unsynced = False
             try:
                 os.fsync(self._fd)
             except OSError as exc:
+                self._unsynced = True
                 raise StoreWriteError(exc.errno, f"syncing {self.path}: {exc.strerror}") from exc
-            self._unsynced = False
 
     def close(self) -> None:
         try:
-            self.sync()
+            self.flush()
+            self.fsync()
         finally:
             os.close(self._fd)
+            self._fd = -1
 
 
 class RawWriter:
@@ -290,7 +299,8 @@ class RawWriter:
             use_statistics=True,
             use_summary_offsets=True,
         )
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # the writer and the buffer
+        self._sync_lock = threading.Lock()  # the file descriptor, against close() during fsync
         self._channels: dict[str, _Channel] = {}
         self._closed = False
         self.n_messages = 0
@@ -301,7 +311,8 @@ class RawWriter:
         self._writer.start(profile=PROFILE, library=f"hapctl/{__version__}")
         if metadata:
             self._writer.add_metadata("hapctl", {str(k): str(v) for k, v in metadata.items()})
-        self._sink.sync()
+        self._sink.flush()
+        self._sink.fsync()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._background, name=f"raw-flush:{self.path.name}", daemon=True)
         self._thread.start()
@@ -433,9 +444,16 @@ class RawWriter:
     def sync(self) -> None:
         """Flush and fsync (survives a power cut too)."""
         with self._lock:
+            if self._closed:
+                return
+            self._flush_locked()
+        self._fsync()
+
+    def _fsync(self) -> None:
+        with self._sync_lock:  # only against close(): writers keep going during an fsync
             if not self._closed:
-                self._sink.sync()
-                self._last_flush_wall = self._last_sync_wall = time.monotonic()
+                self._sink.fsync()
+                self._last_sync_wall = time.monotonic()
 
     def _background(self) -> None:
         period = max(0.05, min(self.flush_interval_s, self.fsync_interval_s) / 2)
@@ -445,11 +463,10 @@ class RawWriter:
                     if self._closed:
                         return
                     now = time.monotonic()
-                    if now - self._last_sync_wall >= self.fsync_interval_s:
-                        self._sink.sync()
-                        self._last_flush_wall = self._last_sync_wall = now
-                    elif now - self._last_flush_wall >= self.flush_interval_s and self._sink.pending:
+                    if now - self._last_flush_wall >= self.flush_interval_s and self._sink.pending:
                         self._flush_locked(now=now)
+                if now - self._last_sync_wall >= self.fsync_interval_s:
+                    self._fsync()
             except OSError:  # reported to the caller by its next write/flush/close
                 return
 
@@ -461,7 +478,7 @@ class RawWriter:
 
     def close(self) -> None:
         """Write the MCAP summary and footer, fsync and close (idempotent)."""
-        with self._lock:
+        with self._lock, self._sync_lock:
             if self._closed:
                 return
             self._closed = True
