@@ -404,7 +404,12 @@ def scene_from_mapping(data: dict[str, Any], base_dir: Path | None = None, sourc
     for mname, props in custom.items():
         if not isinstance(props, dict):
             raise SceneError(f"{where}.materials.{mname}: expected a mapping")
-        mats[str(mname)] = material_from_mapping(str(mname), props)
+        try:
+            mats[str(mname)] = material_from_mapping(str(mname), props)
+        except SceneError:
+            raise
+        except SimConfigError as exc:
+            raise SceneError(f"{where}.{exc}") from exc
     order: list[str] = ["bed"]
     base_name = str(data.get("base_material", "acrylic"))
 

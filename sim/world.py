@@ -35,6 +35,7 @@ own clock; ground truth is recorded beside every stream.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from collections import OrderedDict
@@ -133,7 +134,7 @@ class WorldConfig:
             raise WorldConfigError(f"camera_drop_prob: must be within 0..1 (exclusive), got {self.camera_drop_prob}")
         if self.contact_model not in ("envelope", "direct"):
             raise WorldConfigError(f"contact_model: expected envelope or direct, got {self.contact_model!r}")
-        _positive(self.probe_radius_mm, "probe_radius_mm", self.finger.radius_mm)
+        _positive(self.probe_radius_mm, "probe_radius_mm", self.finger.radius_mm - 2.0)
         if not (isinstance(self.solver_iterations, int) and 1 <= self.solver_iterations <= 500):
             raise WorldConfigError(f"solver_iterations: must be an integer in 1..500, got {self.solver_iterations!r}")
         if self.start_mm is not None and not (len(self.start_mm) == 2 and all(math.isfinite(v) for v in self.start_mm)):
@@ -316,7 +317,11 @@ class World:
 
         ny, nx = scene.shape
         if cfg.contact_model == "envelope":
-            surface_mm = env - cfg.probe_radius_mm
+            # the fingertip is a probe ball swept over a thinner fingertip (radius - probe): the
+            # probe, resting on that thinner fingertip's envelope, has its centre exactly where
+            # the real fingertip's hemisphere centre rests (Minkowski sums add)
+            thin = dataclasses.replace(cfg.finger, radius_mm=cfg.finger.radius_mm - cfg.probe_radius_mm)
+            surface_mm, _ = contact_envelope(scene, thin, m.press_depth_mm + cfg.probe_radius_mm)
         else:
             surface_mm = scene.height_mm
         hm = np.ascontiguousarray(surface_mm, dtype=float) / 1000.0
