@@ -336,6 +336,7 @@ class Grbl:
         self._alarm_expected = False  # in Alarm by reset/power-up: refuse motion, do not latch
         self._first_status_pending = True
         self._planner_blocks = P.PLANNER_BLOCKS
+        self.envelope_source = ""
         self._limits: GrblLimits | None = None
         self._envelope_machine: tuple[float, float, float, float] | None = None
         self._follow_plan: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -465,9 +466,25 @@ class Grbl:
         ms = self.settings
         assert ms is not None
         force_origin = bool(self.build_options and "Z" in self.build_options.codes)
-        env_m = self.config.envelope_mm or P.machine_envelope_mm(ms, force_origin)
-        self._envelope_machine = env_m
         wco = self._wco or (0.0, 0.0, 0.0)
+        env_m = self.config.envelope_mm or P.machine_envelope_mm(ms, force_origin)
+        self.envelope_source = "config" if self.config.envelope_mm else "$130/$131, $I, $23"
+        st = self._last_status
+        if self.config.envelope_mm is None and st is not None:
+            # Soft limits keep a homed machine inside its box. A position outside the box the
+            # build options imply, but inside the mirrored one, means the firmware was built the
+            # other way (HOMING_FORCE_SET_ORIGIN not reported): believe the machine.
+            m = (st.x_mm + wco[0], st.y_mm + wco[1])
+            box = [(env_m[0], env_m[2]), (env_m[1], env_m[3])]
+            for axis, t in ((0, ms.travel_mm[0]), (1, ms.travel_mm[1])):
+                lo, hi = box[axis]
+                if not (lo - 0.5 <= m[axis] <= hi + 0.5):
+                    alt = (0.0, t) if lo < 0 else (-t, 0.0)
+                    if alt[0] - 0.5 <= m[axis] <= alt[1] + 0.5:
+                        box[axis] = alt
+                        self.envelope_source = "inferred from the machine position"
+            env_m = (box[0][0], box[1][0], box[0][1], box[1][1])
+        self._envelope_machine = env_m
         env = (env_m[0] - wco[0], env_m[1] - wco[1], env_m[2] - wco[0], env_m[3] - wco[1])
         eps = 1e-6
         if self.config.workspace_mm is not None:

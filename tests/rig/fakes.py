@@ -57,6 +57,7 @@ class FakeGrbl:
         alarm_at_start: bool = False,
         silent: bool = False,
         banner: bytes = BANNER,
+        opt: str | None = None,
     ) -> None:
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
@@ -107,6 +108,7 @@ class FakeGrbl:
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
         self.banner = banner
+        self.opt = opt if opt is not None else ("VZ" if force_origin else "V")
         if not silent:
             self._send(banner)
             if alarm_at_start:
@@ -319,8 +321,7 @@ class FakeGrbl:
             body = "".join(f"${k}={v}\r\n" for k, v in self.settings.items())
             return body + "ok"
         if line == "$I":
-            opt = "VZ" if self.force_origin else "V"
-            return f"[VER:{self.version}.20190825:]\r\n[OPT:{opt},15,128]\r\nok"
+            return f"[VER:{self.version}.20190825:]\r\n[OPT:{self.opt},15,128]\r\nok"
         if line == "$G":
             return "[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\nok"
         if line == "$X":
@@ -424,7 +425,7 @@ class FakeBridge:
         self.base = baseline + 300.0 * self.rng.standard_normal(biotac.N_ELECTRODES)
         self.stuck = stuck
         self.saturate = saturate
-        self.seq = 4_294_967_200  # near the wrap, so every test crosses it
+        self.seq = 4_294_967_266  # 30 frames before the wrap, so every test crosses it
         self.t0_us = 123_456_789
         self.sent: list[biotac.BridgeFrame] = []  # frames sent intact
         self.n_sent = 0
@@ -547,7 +548,7 @@ class FakeCameraServer:
     """The virtual-rig camera stream protocol (tcp://127.0.0.1:PORT): renders the carriage tag
     where `position()` says (plus fixed bed tags) at `fps`, with drops and freezes on request."""
 
-    def __init__(self, position, *, carriage_id: int = 5, bed_tags=((1, -12.0, -12.0), (2, 157.0, 157.0)),
+    def __init__(self, position, *, carriage_id: int = 5, bed_tags=((1, 178.0, 20.0), (2, 178.0, 125.0)),
                  fps: float = 30.0, width: int = 640, height: int = 480, offset_mm=(0.0, 0.0),
                  drop_every: int | None = None, seed: int = 0) -> None:
         self.position = position

@@ -180,6 +180,19 @@ def test_work_offsets_and_negative_machine_space() -> None:
             fake.close()
 
 
+def test_soft_limit_box_inferred_when_the_build_options_do_not_say() -> None:
+    """Force-origin firmware that does not report `Z` in [OPT:]: the position decides."""
+    fake = FakeGrbl(force_origin=True, opt="V", start=(50.0, 60.0))
+    g = connect(fake)
+    try:
+        assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
+        assert "inferred" in g.envelope_source
+        assert g.limits.workspace_mm == (0.0, 0.0, 145.0, 145.0)
+    finally:
+        g.close()
+        fake.close()
+
+
 def test_workspace_outside_travel_is_refused() -> None:
     fake = FakeGrbl(travel=(100.0, 100.0))
     try:
