@@ -18,7 +18,12 @@ from hapctl.errors import ConfigError, HapctlError
 
 
 class StoreWriteError(HapctlError, OSError):
-    """Writing the run directory failed while the run was going (disk full, device gone)."""
+    """Writing the run directory failed while the run was going (disk full, device gone).
+
+    Raised as `StoreWriteError(errno, message)`; `str()` is the message alone."""
+
+    def __str__(self) -> str:
+        return str(self.strerror) if self.strerror else super().__str__()
 
 
 def fsync_dir(path: Path) -> None:

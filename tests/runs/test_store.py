@@ -520,3 +520,52 @@ def test_documented_reader_without_hapctl_agrees_on_cut_files(tmp_path: Path, rn
         cols, _ = read_raw(cut)
         ours = cols.get("/biotac/frame", {}).get("seq", np.zeros(0, np.int64)).tolist()
         assert theirs == ours, n
+
+
+_WRITE_UNTIL_FULL = """
+import resource, signal, sys
+import numpy as np
+from hapctl.runs import RunStore, StoreWriteError
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))  # writes past 200 kB fail (EFBIG)
+store = RunStore.create(sys.argv[1], {"run": {"seed": 1}}, {}, {})
+raw = store.raw_writer(0)
+try:
+    for i in range(100_000):
+        raw.write("/biotac/frame", i * 0.01, {"seq": i, "t_device_s": 0.0, "counts": list(range(19))})
+    print("no error")
+except StoreWriteError as exc:
+    print("raw", i, exc)
+try:
+    store.save_episode(0, plan={"t_s": [0.0], "x_mm": [0.0], "y_mm": [0.0]}, target=None, entropy=None,
+                       samples={"x": np.zeros((1, 57)), "c": np.zeros((1, 2)), "t_host_s": [0.0]},
+                       checkpoint=b"", alignment={}, metrics={})
+    print("no error")
+except StoreWriteError as exc:
+    print("save-raw", exc)  # the episode's raw data cannot be made durable: no complete episode
+store2 = RunStore.create(sys.argv[1] + "2", {"run": {"seed": 1}}, {}, {})
+try:
+    store2.save_episode(0, plan={"t_s": [0.0], "x_mm": [0.0], "y_mm": [0.0]}, target=None, entropy=None,
+                       samples={"x": np.zeros((1, 57)), "c": np.zeros((1, 2)), "t_host_s": [0.0]},
+                       checkpoint=bytes(300_000), alignment={}, metrics={})
+    print("no error")
+except StoreWriteError as exc:
+    print("save", exc)
+"""
+
+
+def test_a_failing_disk_during_a_run_is_a_store_write_error(tmp_path: Path) -> None:
+    """A real write failure (a file-size limit makes write(2) fail) surfaces as StoreWriteError,
+    and the run still loads with what reached the disk."""
+    out = subprocess.run([sys.executable, "-c", _WRITE_UNTIL_FULL, str(tmp_path / "run")], capture_output=True, text=True, timeout=120)
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("raw ") and "episode_000.mcap" in lines[0], out.stdout + out.stderr
+    assert lines[1].startswith("save-raw ") and "episode_000.mcap" in lines[1], out.stdout + out.stderr
+    assert lines[2].startswith("save saving episode 0"), out.stdout + out.stderr
+    for name in ("run", "run2"):
+        run = load(tmp_path / name)
+        assert run.episodes == [] and not list((tmp_path / name / "episodes").iterdir())
+    cols, info = read_raw(tmp_path / "run" / "raw" / "episode_000.mcap")
+    n = len(cols["/biotac/frame"]["seq"])
+    assert n > 500 and info.bytes_read <= 200_000
+    np.testing.assert_array_equal(cols["/biotac/frame"]["seq"], np.arange(n))
