@@ -291,10 +291,15 @@ class RunStore:
         if existing:
             old_lock = _Lock(target)  # refuse to replace a run that another process writes
             old_lock.release()
-            shutil.rmtree(target)
+            # out of the way in one atomic step, then deleted: a kill meanwhile leaves no half-run
+            doomed = parent / f".{target.name}.replaced-{os.getpid()}"
+            os.rename(target, doomed)
+            _fs.fsync_dir(parent)
+            shutil.rmtree(doomed, ignore_errors=True)
         parent.mkdir(parents=True, exist_ok=True)
-        for stale in parent.glob(f".{target.name}.creating-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+        for pattern in (f".{target.name}.creating-*", f".{target.name}.replaced-*"):
+            for stale in parent.glob(pattern):
+                shutil.rmtree(stale, ignore_errors=True)
         tmp = parent / f".{target.name}.creating-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
@@ -409,6 +414,8 @@ class RunStore:
             jsonl = target / "metrics.jsonl"
             if not jsonl.is_file() or jsonl.read_bytes() != lines:
                 _fs.write_atomic(jsonl, lines)
+            for stale in target.glob(".*.tmp"):  # a write_atomic that was killed
+                stale.unlink()
             if (target / "summary.json").exists():
                 os.replace(target / "summary.json", target / "summary.previous.json")
                 _fs.fsync_dir(target)

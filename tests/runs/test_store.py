@@ -456,7 +456,7 @@ def test_resume_reopens_a_finished_run(tmp_path: Path, rng: np.random.Generator)
     store.close()
 
 
-def test_interrupted_create_leaves_no_run_and_is_cleaned_up(tmp_path: Path) -> None:
+def test_interrupted_create_leaves_no_run_and_is_cleaned_up(tmp_path: Path, rng: np.random.Generator) -> None:
     scene, meta = synthetic_scene()
     stale = tmp_path / ".run.creating-99999"
     (stale / "scene").mkdir(parents=True)
@@ -466,6 +466,20 @@ def test_interrupted_create_leaves_no_run_and_is_cleaned_up(tmp_path: Path) -> N
     RunStore.create(tmp_path / "run", CONFIG, scene, meta).close()
     assert not stale.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    # killed while an overwrite deleted the old run: it had been renamed out of the way first
+    make_run(tmp_path / "old", rng, 1, raw=False)
+    os.rename(tmp_path / "old", tmp_path / ".run.replaced-4242")
+    RunStore.create(tmp_path / "run", CONFIG, scene, meta, overwrite=True).close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_resume_removes_leftovers_of_atomic_writes(tmp_path: Path, rng: np.random.Generator) -> None:
+    run_dir = make_run(tmp_path / "run", rng, 1, raw=False)
+    (run_dir / ".summary.json.abc123.tmp").write_text("{half")
+    (run_dir / ".metrics.jsonl.xyz.tmp").write_text("")
+    store, _ = RunStore.resume(run_dir)
+    store.close()
+    assert not list(run_dir.glob(".*.tmp"))
 
 
 def test_load_rejects_what_is_not_a_run(tmp_path: Path) -> None:
