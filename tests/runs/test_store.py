@@ -347,7 +347,11 @@ def _as_unprivileged(cmd: list[str]) -> list[str]:
     setpriv = shutil.which("setpriv")
     if setpriv is None:
         pytest.skip("running as root without setpriv: cannot make a directory read-only")
-    return [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups", *cmd]
+    wrapped = [setpriv, "--reuid=65534", "--regid=65534", "--clear-groups"]
+    probe = subprocess.run([*wrapped, sys.executable, "-c", "import hapctl.runs"], capture_output=True, cwd="/", timeout=60)
+    if probe.returncode != 0:
+        pytest.skip("the unprivileged user cannot import hapctl from this checkout (private parent directory)")
+    return [*wrapped, *cmd]
 
 
 def test_read_only_directory_is_refused(public_tmp: Path) -> None:
