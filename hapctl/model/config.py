@@ -1,0 +1,141 @@
+"""ModelConfig: every number of the paper's CVAE, its condition encoding and its training budget.
+
+The defaults are the paper's (section "Model Architecture") except where the paper says nothing
+(learning rate, KL weight, the training budget, the variance bounds) and the condition encoding:
+`fourier` is the default because the plain scaled coordinates of the paper fail the
+position-dependence test (tests/model/test_salience.py; DESIGN.md, "What a quick feasibility study
+found"). `plain` stays selectable for the studies that compare the two.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from hapctl.config import check
+
+Encoding = Literal["plain", "fourier"]
+
+# Fields that define the network's weights and what its inputs mean. A checkpoint whose values of
+# these differ from the configured model cannot be loaded into it (CheckpointError names them).
+ARCHITECTURE_FIELDS = (
+    "data_dim",
+    "cond_dim",
+    "latent_dim",
+    "depth",
+    "first_width",
+    "taper",
+    "workspace_mm",
+    "condition_encoding",
+    "fourier_features",
+    "fourier_bandwidth_mm",
+    "fourier_seed",
+    "logvar_min",
+    "logvar_max",
+)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The CVAE and its online training. Units per field; validated when built."""
+
+    data_dim: int = 57
+    """Data input D: three consecutive 19-electrode readings, each value normalised to [0, 1]."""
+    cond_dim: int = 2
+    """Condition: the sensor position (x_mm, y_mm) in the scene frame."""
+    latent_dim: int = 6
+    """Latent dimension; the encoder outputs a diagonal Gaussian (mu, logvar) over it."""
+    depth: int = 4
+    """Hidden fully connected layers in each half (encoder, decoder)."""
+    first_width: int = 300
+    """Width of the encoder's first hidden layer (and the decoder's last: the halves mirror)."""
+    taper: float = 0.8
+    """Each next encoder layer is `taper` times as wide (rounded): 300, 240, 192, 154."""
+    leaky_slope: float = 0.01
+    """Negative slope of the leaky ReLU on every hidden layer (torch's default)."""
+    dropout: float = 0.2
+    """Dropout probability after every hidden activation, during training only."""
+    init_a: float = math.sqrt(5.0)
+    """Kaiming-uniform `a` of every weight (sqrt(5) is torch's default for nn.Linear)."""
+    batch_size: int = 256
+    """Samples per optimiser step."""
+    workspace_mm: tuple[float, float, float, float] = (0.0, 0.0, 145.0, 145.0)
+    """Rectangle x0, y0, x1, y1 (mm) the condition is scaled over inside the model."""
+    condition_encoding: Encoding = "fourier"
+    """`plain`: coordinates scaled to [-1, 1] (the paper). `fourier`: random Fourier features."""
+    fourier_features: int = 64
+    """Random frequencies of the `fourier` encoding; it feeds 2 * fourier_features values (cos, sin)."""
+    fourier_bandwidth_mm: float = 8.0
+    """Length scale l (mm) of the `fourier` encoding: frequencies ~ N(0, 1/l^2) rad/mm per axis.
+    Smaller resolves finer spatial structure; of the order of the sensor's footprint."""
+    fourier_seed: int = 0
+    """Seed of the random frequencies (stored in the weights as a buffer)."""
+    kl_weight: float = 1.0
+    """Weight beta of the KL term: loss = NLL + beta * KL (per sample, averaged over the batch)."""
+    learning_rate: float = 1e-3
+    """Adam learning rate."""
+    weight_decay: float = 0.0
+    """Adam (L2) weight decay."""
+    steps_per_data_s: float = 20.0
+    """Training budget: optimiser steps owed per second of newly collected data."""
+    logvar_min: float = -14.0
+    """Soft lower bound of the decoder's log sigma^2 (sigma = 0.0009 at -14)."""
+    logvar_max: float = 2.0
+    """Soft upper bound of the decoder's log sigma^2."""
+
+    def __post_init__(self) -> None:
+        for name in ("data_dim", "cond_dim", "latent_dim", "depth", "first_width", "batch_size",
+                     "fourier_features"):
+            value = getattr(self, name)
+            check(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
+                  f"must be a positive integer, got {value!r}")
+        check(self.cond_dim == 2, "cond_dim", f"the condition is a 2-d position, got {self.cond_dim}")
+        check(0.0 < self.taper <= 1.0, "taper", f"must be in (0, 1], got {self.taper}")
+        check(min(self.widths) >= 1, "taper", f"layers taper to zero width: {self.widths}")
+        check(0.0 <= self.leaky_slope < 1.0, "leaky_slope", f"must be in [0, 1), got {self.leaky_slope}")
+        check(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1), got {self.dropout}")
+        check(math.isfinite(self.init_a) and self.init_a >= 0.0, "init_a",
+              f"must be finite and >= 0, got {self.init_a}")
+        check(len(self.workspace_mm) == 4 and all(math.isfinite(v) for v in self.workspace_mm),
+              "workspace_mm", f"must be 4 finite numbers x0, y0, x1, y1, got {self.workspace_mm!r}")
+        x0, y0, x1, y1 = self.workspace_mm
+        check(x1 > x0 and y1 > y0, "workspace_mm", f"is empty: {self.workspace_mm!r}")
+        check(self.condition_encoding in ("plain", "fourier"), "condition_encoding",
+              f"must be 'plain' or 'fourier', got {self.condition_encoding!r}")
+        check(math.isfinite(self.fourier_bandwidth_mm) and self.fourier_bandwidth_mm > 0.0,
+              "fourier_bandwidth_mm", f"must be positive, got {self.fourier_bandwidth_mm}")
+        check(math.isfinite(self.kl_weight) and self.kl_weight >= 0.0, "kl_weight",
+              f"must be >= 0, got {self.kl_weight}")
+        check(math.isfinite(self.learning_rate) and self.learning_rate > 0.0, "learning_rate",
+              f"must be positive, got {self.learning_rate}")
+        check(math.isfinite(self.weight_decay) and self.weight_decay >= 0.0, "weight_decay",
+              f"must be >= 0, got {self.weight_decay}")
+        check(math.isfinite(self.steps_per_data_s) and self.steps_per_data_s >= 0.0,
+              "steps_per_data_s", f"must be >= 0, got {self.steps_per_data_s}")
+        check(math.isfinite(self.logvar_min) and math.isfinite(self.logvar_max)
+              and self.logvar_max > self.logvar_min, "logvar_max",
+              f"must exceed logvar_min ({self.logvar_min}), got {self.logvar_max}")
+
+    @property
+    def widths(self) -> tuple[int, ...]:
+        """Encoder hidden widths, first to last; the decoder uses them reversed."""
+        return tuple(round(self.first_width * self.taper**i) for i in range(self.depth))
+
+    @property
+    def cond_features(self) -> int:
+        """Number of values the encoded condition feeds into each half."""
+        return self.cond_dim if self.condition_encoding == "plain" else 2 * self.fourier_features
+
+    def replace(self, **changes: object) -> ModelConfig:
+        """A copy with `changes` applied (validated)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    def architecture(self) -> dict[str, object]:
+        """The fields that define the weights (see ARCHITECTURE_FIELDS), as plain values."""
+        out: dict[str, object] = {}
+        for name in ARCHITECTURE_FIELDS:
+            value = getattr(self, name)
+            out[name] = list(value) if isinstance(value, tuple) else value
+        return out

@@ -1,0 +1,205 @@
+"""Entropy maps of the decoder's output distribution and the planner's target built from them.
+
+The decoder's output at condition c and latent z is N(mean, sigma^2 I) in D = 57 dimensions, with
+entropy (the paper's eq. "simplified", where its log(sigma) means log of the variance)
+
+    H(c, z) = D/2 (1 + log 2 pi) + D/2 log sigma^2(c, z).
+
+`entropy_map` evaluates it on a grid of conditions for several latent vectors in one batched
+pass and averages over the latents. The first decoder layer is affine in [z, f(c)], so its
+pre-activation is W_c f(c) + W_z z + b: the condition part is computed once per grid, the latent
+part once per latent, and the sum is fed on in row chunks (cache-sized), in inference mode, and
+only the variance head of the output layer is evaluated.
+
+`target_from_entropy` turns a map into the planner's target: shifted to be non-negative,
+normalised to unit mass, and raised by a constant so that at least `floor` of the mass lies on the
+low-entropy part of the grid (the paper's exploration floor of 5 %). Before there is a model the
+target is uniform (`uniform_target`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from hapctl.errors import ConfigError, DataError
+from hapctl.model.data import check_axis, check_latents, check_pairs
+
+if TYPE_CHECKING:
+    import torch
+
+    from hapctl.model.cvae import CVAE
+
+CHUNK_ROWS = 8192  # rows (latent x cell pairs) per block of the batched pass
+
+
+def gaussian_entropy(logvar: np.ndarray | float, dim: int) -> np.ndarray:
+    """Entropy (nats) of N(mu, sigma^2 I_dim) for log sigma^2 = `logvar`."""
+    return 0.5 * dim * (1.0 + math.log(2.0 * math.pi)) + 0.5 * dim * np.asarray(logvar, dtype=np.float64)
+
+
+def grid_conditions(xs_mm: np.ndarray, ys_mm: np.ndarray) -> np.ndarray:
+    """(ny * nx, 2) positions of the grid, row-major with rows = y (cell [i, j] = (xs[j], ys[i]))."""
+    xx, yy = np.meshgrid(np.asarray(xs_mm, dtype=np.float64), np.asarray(ys_mm, dtype=np.float64))
+    return np.stack((xx.ravel(), yy.ravel()), axis=1)
+
+
+def cell_centres(lo_mm: float, hi_mm: float, n: int) -> np.ndarray:
+    """`n` cell centres spanning [lo_mm, hi_mm]: lo + (j + 0.5) * (hi - lo) / n."""
+    if n < 1:
+        raise ConfigError(f"grid size must be >= 1, got {n}")
+    return lo_mm + (np.arange(n) + 0.5) * (hi_mm - lo_mm) / n
+
+
+def prior_latents(n: int, latent_dim: int, rng: np.random.Generator) -> np.ndarray:
+    """`n` latent vectors drawn from the prior N(0, I)."""
+    if n < 1:
+        raise ConfigError(f"number of latents must be >= 1, got {n}")
+    return rng.standard_normal((n, latent_dim)).astype(np.float32)
+
+
+def latents_from_data(model: CVAE, x: np.ndarray | None, c: np.ndarray | None, n: int,
+                      rng: np.random.Generator, mode: Literal["mean", "sample"] = "mean") -> np.ndarray:
+    """`n` latent vectors from the posteriors q(z | x_i, c_i) of `n` samples drawn from the data.
+
+    `mode="mean"` returns the posterior means, `"sample"` one draw from each posterior. With no
+    data (`x` None or empty, the first round) they come from the prior N(0, I).
+    """
+    import torch
+
+    from hapctl.model.cvae import as_tensor
+
+    cfg = model.config
+    if n < 1:
+        raise ConfigError(f"number of latents must be >= 1, got {n}")
+    if mode not in ("mean", "sample"):
+        raise ConfigError(f"mode must be 'mean' or 'sample', got {mode!r}")
+    if x is None or (hasattr(x, "__len__") and len(x) == 0):
+        return prior_latents(n, cfg.latent_dim, rng)
+    if c is None:
+        raise DataError("latents_from_data: positions c are missing for the data x")
+    xa, ca = check_pairs(x, c, cfg.data_dim)
+    idx = rng.choice(xa.shape[0], size=n, replace=xa.shape[0] < n)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            mu, logvar_z = model.encode(as_tensor(xa[idx]), as_tensor(ca[idx]))
+    finally:
+        model.train(was_training)
+    z = mu.numpy().astype(np.float64)
+    if mode == "sample":
+        z = z + np.exp(0.5 * logvar_z.numpy()) * rng.standard_normal(z.shape)
+    return z.astype(np.float32)
+
+
+def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_rows: int) -> torch.Tensor:
+    """Mean over the latents of the decoder's log sigma^2 at every encoded condition row of `fc`."""
+    import torch
+    import torch.nn.functional as F
+
+    from hapctl.model.cvae import soft_bound
+
+    cfg = model.config
+    layers: list[torch.nn.Linear] = list(model.decoder)  # type: ignore[arg-type]
+    first, rest = layers[0], layers[1:]
+    lat = cfg.latent_dim
+    w_z = first.weight[:, :lat]
+    w_c = first.weight[:, lat:]
+    cond_part = torch.addmm(first.bias, fc, w_c.t())  # (G, w) once per grid
+    lat_part = latents @ w_z.t()  # (L, w) once per latent
+    weights = [(layer.weight.t().contiguous(), layer.bias) for layer in rest]
+    w_out = model.dec_logvar.weight.t().contiguous()
+    b_out = model.dec_logvar.bias
+    slope = cfg.leaky_slope
+    n_cells = fc.shape[0]
+    total = torch.zeros(n_cells, dtype=torch.float32)
+    rows = max(1, int(chunk_rows))
+    for k in range(latents.shape[0]):
+        for s in range(0, n_cells, rows):
+            h = cond_part[s:s + rows] + lat_part[k]
+            F.leaky_relu(h, slope, inplace=True)
+            for w, b in weights:
+                h = torch.addmm(b, h, w)
+                F.leaky_relu(h, slope, inplace=True)
+            raw = torch.addmm(b_out, h, w_out)[:, 0]
+            total[s:s + rows] += soft_bound(raw, cfg.logvar_min, cfg.logvar_max)
+    return total / latents.shape[0]
+
+
+def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.ndarray,
+                chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
+    """H averaged over `latents` (L, latent_dim) on the grid `xs_mm` x `ys_mm`: shape (ny, nx), rows = y.
+
+    One batched pass in inference mode (the model is in eval mode for it: no dropout); the
+    model's training mode is restored afterwards. Uses torch's current thread count.
+    """
+    import torch
+
+    from hapctl.model.cvae import as_tensor
+
+    cfg = model.config
+    xs = check_axis(xs_mm, "xs_mm")
+    ys = check_axis(ys_mm, "ys_mm")
+    z = check_latents(latents, cfg.latent_dim)
+    cond = grid_conditions(xs, ys)
+    was_training = model.training
+    model.eval()
+    try:
+        with torch.inference_mode():
+            fc = model.encode_condition(as_tensor(cond))
+            mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows)
+    finally:
+        model.train(was_training)
+    return gaussian_entropy(mean_logvar.numpy(), cfg.data_dim).reshape(ys.size, xs.size)
+
+
+def uniform_target(shape: tuple[int, int]) -> np.ndarray:
+    """The first round's target: equal mass on every cell (sums to 1)."""
+    ny, nx = shape
+    if ny < 1 or nx < 1:
+        raise ConfigError(f"grid shape must be positive, got {shape}")
+    return np.full((ny, nx), 1.0 / (ny * nx))
+
+
+def low_entropy_mask(entropy: np.ndarray, low_quantile: float = 0.5) -> np.ndarray:
+    """The low-entropy part of the grid: cells at or below the `low_quantile` quantile of H."""
+    h = np.asarray(entropy, dtype=np.float64)
+    return h <= np.quantile(h, low_quantile)
+
+
+def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: float = 0.5) -> np.ndarray:
+    """The planner's target from an entropy map: probability mass per cell, summing to 1.
+
+    H is shifted so its minimum is 0 and normalised; then a constant is added to every cell (the
+    paper's exploration constant), the smallest one that puts at least `floor` of the mass on the
+    low-entropy part (`low_entropy_mask`: the cells at or below the `low_quantile` quantile of H).
+    A constant map gives the uniform target. Divide by the cell area for a density in 1/mm^2.
+    """
+    h = np.asarray(entropy, dtype=np.float64)
+    if h.ndim != 2 or h.size == 0:
+        raise DataError(f"entropy map must be a non-empty 2-d array (rows = y), got shape {h.shape}")
+    if not np.all(np.isfinite(h)):
+        raise DataError("entropy map contains NaN or infinity")
+    if not (math.isfinite(floor) and 0.0 <= floor < 1.0):
+        raise ConfigError(f"floor must be in [0, 1), got {floor}")
+    if not (math.isfinite(low_quantile) and 0.0 < low_quantile < 1.0):
+        raise ConfigError(f"low_quantile must be in (0, 1), got {low_quantile}")
+    shifted = h - h.min()
+    total = shifted.sum()
+    if total <= 0.0:
+        return uniform_target(h.shape)  # type: ignore[arg-type]
+    p = shifted / total
+    low = low_entropy_mask(h, low_quantile)
+    share = low.sum() / h.size
+    if floor >= share:
+        raise ConfigError(f"floor {floor} cannot be met: the low-entropy part is only {share:.3f} "
+                          f"of the grid (low_quantile={low_quantile})")
+    mass_low = p[low].sum()
+    if mass_low < floor:
+        # (mass_low + k * n_low) / (1 + k * n) = floor  =>  k = (floor - mass_low) / (n_low - floor * n)
+        k = (floor - mass_low) / (low.sum() - floor * h.size)
+        p = (p + k) / (1.0 + k * h.size)
+    return p

@@ -1,0 +1,316 @@
+"""Online training of the CVAE while data arrives, with a budget counted per second of data.
+
+`OnlineTrainer.add` may be called from a collection thread while `train_for` runs in another:
+each optimiser step draws its batch (uniformly, with replacement) from all samples added so far.
+`train_for(collected_s)` runs the steps owed for that many seconds of newly collected data,
+`config.steps_per_data_s * collected_s`, carrying the fractional remainder to the next call, so
+that how much the model trains does not depend on how fast the machine is. All randomness of
+training (batches, dropout, reparameterisation noise) comes from one generator seeded with
+`seed`, and the initial weights from `seed` too: two trainers fed the same data in the same
+order (lockstep) end bit-for-bit equal at the same thread count.
+
+A non-finite loss stops training with TrainingDiverged; the model and optimiser are put back to
+the state after the last call that finished with finite weights. Checkpoints are plain
+`torch.save` dicts of tensors and numbers (loaded with `weights_only=True`); one from another
+architecture raises CheckpointError naming the mismatched fields.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hapctl.config import from_mapping, to_mapping
+from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
+from hapctl.model.config import ARCHITECTURE_FIELDS, ModelConfig
+from hapctl.model.cvae import CVAE
+from hapctl.model.data import check_pairs
+
+CHECKPOINT_FORMAT = "hapctl.cvae/1"
+
+
+def _seeded_model(config: ModelConfig, seed: int) -> CVAE:
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return CVAE(config)
+
+
+def _architecture_mismatch(saved: dict[str, Any], config: ModelConfig) -> list[str]:
+    mine = config.architecture()
+    diffs = []
+    for name in ARCHITECTURE_FIELDS:
+        theirs = saved.get(name, "<missing>")
+        if isinstance(theirs, tuple):
+            theirs = list(theirs)
+        if theirs != mine[name]:
+            diffs.append(f"{name}: checkpoint {theirs!r}, model {mine[name]!r}")
+    return diffs
+
+
+def _read_checkpoint(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint not found: {p}")
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a corrupt or foreign file
+        raise CheckpointError(f"{p} is not a readable checkpoint: {exc}") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"{p} is not a hapctl CVAE checkpoint (format {found!r}, "
+                              f"expected {CHECKPOINT_FORMAT!r})")
+    return state
+
+
+def _load_weights(model: CVAE, weights: dict[str, torch.Tensor], where: str) -> None:
+    mine = model.state_dict()
+    missing = sorted(set(mine) - set(weights))
+    extra = sorted(set(weights) - set(mine))
+    if missing or extra:
+        raise CheckpointError(f"{where}: weights do not match the model (missing {missing[:3]}, "
+                              f"unexpected {extra[:3]})")
+    for key, tensor in weights.items():
+        if tuple(tensor.shape) != tuple(mine[key].shape):
+            raise CheckpointError(f"{where}: {key} has shape {tuple(tensor.shape)} in the checkpoint, "
+                                  f"{tuple(mine[key].shape)} in the model")
+    model.load_state_dict(weights)
+
+
+def config_from_checkpoint(path: str | Path) -> ModelConfig:
+    """The ModelConfig a checkpoint was saved with."""
+    state = _read_checkpoint(path)
+    try:
+        return from_mapping(ModelConfig, state["config"])
+    except (KeyError, ConfigError) as exc:
+        raise CheckpointError(f"{path}: invalid model config in the checkpoint: {exc}") from exc
+
+
+def load_model(path: str | Path, config: ModelConfig | None = None) -> CVAE:
+    """A CVAE with the weights of checkpoint `path` (eval mode). With `config`, the checkpoint's
+    architecture must match it (CheckpointError names the fields that differ)."""
+    state = _read_checkpoint(path)
+    cfg = config if config is not None else config_from_checkpoint(path)
+    diffs = _architecture_mismatch(state.get("config", {}), cfg)
+    if diffs:
+        raise CheckpointError(f"{path}: checkpoint of another architecture: " + "; ".join(diffs))
+    model = CVAE(cfg)
+    _load_weights(model, state["model"], str(path))
+    model.eval()
+    return model
+
+
+class OnlineTrainer:
+    """Trains a CVAE on a growing, thread-safe dataset; budget in steps per second of data."""
+
+    def __init__(self, config: ModelConfig | None = None, seed: int = 0) -> None:
+        self.config = cfg = config if config is not None else ModelConfig()
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ConfigError(f"seed must be an integer, got {seed!r}")
+        self.seed = seed
+        self.model = _seeded_model(cfg, seed)
+        self.model.train()
+        self.generator = torch.Generator().manual_seed(seed + 1)
+        self.optimizer = self._make_optimizer()
+        self._data_lock = threading.Lock()
+        self._train_lock = threading.Lock()
+        self._x = torch.empty((0, cfg.data_dim), dtype=torch.float32)
+        self._c = torch.empty((0, 2), dtype=torch.float32)
+        self._n = 0
+        self.steps = 0  # optimiser steps taken in total
+        self.data_s = 0.0  # seconds of data credited through train_for
+        self._owed = 0.0  # fractional steps carried to the next call
+        self._good = self._snapshot()
+
+    def _make_optimizer(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.model.parameters(), lr=self.config.learning_rate,
+                                weight_decay=self.config.weight_decay, fused=True)
+
+    # ------------------------------------------------------------------ data
+    def add(self, x: np.ndarray, c: np.ndarray) -> int:
+        """Append samples: `x` (N, 57) in [0, 1], `c` (N, 2) positions in mm. Thread-safe.
+
+        Returns the number of samples held after the append. Bad input raises DataError and
+        adds nothing."""
+        xa, ca = check_pairs(x, c, self.config.data_dim, allow_empty=True)
+        n_new = xa.shape[0]
+        with self._data_lock:
+            need = self._n + n_new
+            if need > self._x.shape[0]:
+                cap = max(1024, need, 2 * self._x.shape[0])
+                x_buf = torch.empty((cap, self.config.data_dim), dtype=torch.float32)
+                c_buf = torch.empty((cap, 2), dtype=torch.float32)
+                x_buf[: self._n] = self._x[: self._n]
+                c_buf[: self._n] = self._c[: self._n]
+                # Readers hold references to the old buffers and read only rows they saw filled.
+                self._x, self._c = x_buf, c_buf
+            self._x[self._n: need] = torch.from_numpy(xa)
+            self._c[self._n: need] = torch.from_numpy(ca)
+            self._n = need
+            return need
+
+    @property
+    def n_samples(self) -> int:
+        with self._data_lock:
+            return self._n
+
+    def data(self, start: int = 0, stop: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the samples [start, stop) added so far: (x (N, 57), c (N, 2) mm)."""
+        with self._data_lock:
+            n = self._n
+            stop = n if stop is None else min(stop, n)
+            start = max(0, min(start, stop))
+            return self._x[start:stop].numpy().copy(), self._c[start:stop].numpy().copy()
+
+    def _batch_source(self) -> tuple[torch.Tensor, torch.Tensor, int]:
+        with self._data_lock:
+            return self._x, self._c, self._n
+
+    # ------------------------------------------------------------------ training
+    def owed_steps(self, collected_s: float) -> int:
+        """How many steps `train_for(collected_s)` would run now."""
+        return math.floor(self._owed + self.config.steps_per_data_s * collected_s + 1e-9)
+
+    def train_for(self, collected_s: float) -> dict[str, float]:
+        """Run the optimiser steps owed for `collected_s` seconds of newly collected data.
+
+        Returns a summary: steps run, total steps, mean loss / NLL / KL of those steps, samples
+        held, elapsed wall time and steps per second. Raises DataError when steps are owed but
+        no data has been added, TrainingDiverged on a non-finite loss (weights restored)."""
+        if not (isinstance(collected_s, int | float) and math.isfinite(collected_s) and collected_s >= 0):
+            raise ConfigError(f"collected_s must be a finite number >= 0, got {collected_s!r}")
+        with self._train_lock:
+            n_steps = self.owed_steps(collected_s)
+            if n_steps > 0 and self.n_samples == 0:
+                raise DataError("no data to train on: add samples before training (empty dataset)")
+            self._owed = self._owed + self.config.steps_per_data_s * collected_s - n_steps
+            self.data_s += float(collected_s)
+            return self._train(n_steps)
+
+    def train_steps(self, n_steps: int) -> dict[str, float]:
+        """Run exactly `n_steps` steps outside the per-second budget (benchmarks, warm starts)."""
+        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 0:
+            raise ConfigError(f"n_steps must be an integer >= 0, got {n_steps!r}")
+        with self._train_lock:
+            if n_steps > 0 and self.n_samples == 0:
+                raise DataError("no data to train on: add samples before training (empty dataset)")
+            return self._train(n_steps)
+
+    def _train(self, n_steps: int) -> dict[str, float]:
+        t0 = time.perf_counter()
+        sums = self._run_steps(n_steps)
+        elapsed = time.perf_counter() - t0
+        if n_steps > 0:
+            if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
+                self._restore_good()
+                raise TrainingDiverged(f"weights became non-finite by step {self.steps}; "
+                                       f"restored the last good state (step {self._good['steps']})")
+            self._good = self._snapshot()
+        k = max(n_steps, 1)
+        return {
+            "steps": float(n_steps),
+            "total_steps": float(self.steps),
+            "loss": sums[0] / k if n_steps else float("nan"),
+            "nll": sums[1] / k if n_steps else float("nan"),
+            "kl": sums[2] / k if n_steps else float("nan"),
+            "n_samples": float(self.n_samples),
+            "elapsed_s": elapsed,
+            "steps_per_s": n_steps / elapsed if n_steps and elapsed > 0 else float("nan"),
+        }
+
+    def _run_steps(self, n_steps: int) -> tuple[float, float, float]:
+        model, opt, gen = self.model, self.optimizer, self.generator
+        batch = self.config.batch_size
+        model.train()
+        s_loss = s_nll = s_kl = 0.0
+        for _ in range(n_steps):
+            x_buf, c_buf, n = self._batch_source()
+            idx = torch.randint(n, (batch,), generator=gen)
+            loss, nll, kl = model.loss(x_buf[idx], c_buf[idx], generator=gen)
+            value = float(loss.item())
+            if not math.isfinite(value):
+                step = self.steps
+                self._restore_good()
+                raise TrainingDiverged(f"non-finite loss ({value}) at step {step}; restored the "
+                                       f"last good state (step {self._good['steps']})")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            self.steps += 1
+            s_loss += value
+            s_nll += float(nll.detach())
+            s_kl += float(kl.detach())
+        return s_loss, s_nll, s_kl
+
+    def _snapshot(self) -> dict[str, Any]:
+        return {
+            "model": copy.deepcopy(self.model.state_dict()),
+            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
+            "generator": self.generator.get_state(),
+            "steps": self.steps,
+        }
+
+    def _restore_good(self) -> None:
+        good = self._good
+        self.model.load_state_dict(good["model"])
+        self.optimizer.load_state_dict(copy.deepcopy(good["optimizer"]))
+        self.generator.set_state(good["generator"])
+        self.steps = good["steps"]
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue training (not the data): weights, optimiser, RNG, counters."""
+        with self._train_lock:
+            return {
+                "format": CHECKPOINT_FORMAT,
+                "config": to_mapping(self.config),
+                "model": copy.deepcopy(self.model.state_dict()),
+                "optimizer": copy.deepcopy(self.optimizer.state_dict()),
+                "generator": self.generator.get_state(),
+                "seed": self.seed,
+                "steps": self.steps,
+                "data_s": self.data_s,
+                "owed": self._owed,
+            }
+
+    def load_state_dict(self, state: dict[str, Any], where: str = "state") -> None:
+        """Load a `state_dict()`; CheckpointError when it is of another architecture."""
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{where} is not a hapctl CVAE checkpoint")
+        diffs = _architecture_mismatch(state.get("config", {}), self.config)
+        if diffs:
+            raise CheckpointError(f"{where}: checkpoint of another architecture: " + "; ".join(diffs))
+        with self._train_lock:
+            _load_weights(self.model, state["model"], where)
+            try:
+                self.optimizer.load_state_dict(state["optimizer"])
+            except (KeyError, ValueError) as exc:
+                raise CheckpointError(f"{where}: optimiser state does not match: {exc}") from exc
+            for group in self.optimizer.param_groups:  # training settings come from the config
+                group["lr"] = self.config.learning_rate
+                group["weight_decay"] = self.config.weight_decay
+            self.generator.set_state(state["generator"])
+            self.steps = int(state["steps"])
+            self.data_s = float(state["data_s"])
+            self._owed = float(state["owed"])
+            self._good = self._snapshot()
+
+    def save(self, path: str | Path) -> Path:
+        """Write a checkpoint (atomically: a temporary file renamed into place)."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.name + ".tmp")
+        torch.save(self.state_dict(), tmp)
+        os.replace(tmp, p)
+        return p
+
+    def load(self, path: str | Path) -> None:
+        """Load a checkpoint written by `save` (torch.load with weights_only=True)."""
+        self.load_state_dict(_read_checkpoint(path), where=str(path))

@@ -1,0 +1,207 @@
+"""OnlineTrainer: bad input, the per-second budget, lockstep repeatability, threads, checkpoints,
+divergence."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
+from hapctl.model.config import ModelConfig
+from hapctl.model.train import OnlineTrainer, config_from_checkpoint, load_model
+
+SMALL = ModelConfig(batch_size=32, steps_per_data_s=10.0)
+
+
+def _data(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+    c = rng.uniform(0, 145, (n, 2))
+    x = np.clip(0.4 + 0.1 * np.sin(c[:, :1] / 10.0) + 0.02 * rng.standard_normal((n, 57)), 0, 1)
+    return x, c
+
+
+def _weights(tr: OnlineTrainer) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in tr.model.state_dict().items()}
+
+
+def _same(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> bool:
+    return all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_add_rejects_bad_input_and_adds_nothing(rng) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    x, c = _data(rng, 10)
+    with pytest.raises(DataError, match=r"shape \(N, 57\)"):
+        tr.add(x[:, :56], c)
+    with pytest.raises(DataError, match=r"shape \(N, 2\)"):
+        tr.add(x, c[:, :1])
+    with pytest.raises(DataError, match="10 rows but the data has 9"):
+        tr.add(x[:9], c)
+    bad = x.copy()
+    bad[3, 20] = np.nan
+    with pytest.raises(DataError, match=r"NaN.*row 3 .*electrode 2 of reading 2"):
+        tr.add(bad, c)
+    bad = x.copy()
+    bad[4, 56] = 1.2
+    with pytest.raises(DataError, match=r"outside \[0, 1\].*1.2 at row 4 .*electrode 19 of reading 3"):
+        tr.add(bad, c)
+    badc = c.copy()
+    badc[2, 1] = np.inf
+    with pytest.raises(DataError, match="NaN/inf positions, first at row 2"):
+        tr.add(x, badc)
+    assert tr.n_samples == 0
+    assert tr.add(x, c) == 10
+    assert tr.add(np.zeros((0, 57)), np.zeros((0, 2))) == 10
+
+
+def test_training_on_an_empty_dataset_is_an_error() -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    with pytest.raises(DataError, match="empty dataset"):
+        tr.train_for(1.0)
+    assert tr.train_for(0.0)["steps"] == 0  # nothing owed, nothing to complain about
+    with pytest.raises(ConfigError, match="collected_s"):
+        tr.train_for(-1.0)
+    with pytest.raises(ConfigError, match="collected_s"):
+        tr.train_for(float("nan"))
+
+
+def test_budget_is_steps_per_second_of_data_with_carry(rng) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)  # 10 steps per second of data
+    tr.add(*_data(rng, 100))
+    assert tr.train_for(0.25)["steps"] == 2  # 2.5 owed: 2 now, 0.5 carried
+    assert tr.train_for(0.25)["steps"] == 3  # 0.5 + 2.5
+    assert tr.train_for(0.01)["steps"] == 0
+    assert tr.train_for(0.09)["steps"] == 1
+    r = tr.train_for(3.0)
+    assert r["steps"] == 30 and r["total_steps"] == 36 == tr.steps
+    assert tr.data_s == pytest.approx(3.6)
+    assert np.isfinite(r["loss"]) and r["n_samples"] == 100
+
+
+def test_lockstep_runs_are_bit_for_bit_repeatable(rng) -> None:
+    chunks = [_data(rng, 60) for _ in range(3)]
+    runs = []
+    for _ in range(2):
+        tr = OnlineTrainer(SMALL, seed=7)
+        losses = []
+        for x, c in chunks:
+            tr.add(x, c)
+            losses.append(tr.train_for(0.7)["loss"])
+        runs.append((_weights(tr), losses))
+    assert _same(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    other = OnlineTrainer(SMALL, seed=8)
+    assert not _same(_weights(other), runs[0][0])
+
+
+def test_feeding_from_a_thread_while_training(rng) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    tr.add(*_data(rng, 50))
+    chunks = [_data(rng, 37) for _ in range(40)]
+
+    def feed() -> None:
+        for x, c in chunks:
+            tr.add(x, c)
+
+    t = threading.Thread(target=feed)
+    t.start()
+    for _ in range(6):
+        tr.train_for(0.5)
+    t.join()
+    assert tr.n_samples == 50 + 40 * 37
+    x_all, c_all = tr.data()
+    np.testing.assert_array_equal(x_all[-37:], chunks[-1][0].astype(np.float32))
+    np.testing.assert_array_equal(c_all[50:87], chunks[0][1].astype(np.float32))
+    assert all(torch.isfinite(p).all() for p in tr.model.parameters())
+
+
+def test_checkpoint_round_trip_continues_identically(tmp_path, rng) -> None:
+    x, c = _data(rng, 200)
+    a = OnlineTrainer(SMALL, seed=3)
+    a.add(x, c)
+    a.train_for(1.05)
+    path = a.save(tmp_path / "ck" / "model.pt")
+    b = OnlineTrainer(SMALL, seed=99)
+    b.add(x, c)
+    b.load(path)
+    assert _same(_weights(a), _weights(b))
+    assert (b.steps, b.data_s) == (a.steps, a.data_s)
+    ra, rb = a.train_for(1.05), b.train_for(1.05)
+    assert ra["steps"] == rb["steps"] == 11  # the carried half step came along
+    assert ra["loss"] == rb["loss"]
+    assert _same(_weights(a), _weights(b))
+    # load_model / config_from_checkpoint for evaluation
+    assert config_from_checkpoint(path) == SMALL
+    m = load_model(path)
+    assert not m.training
+    state = torch.load(path, weights_only=True)  # plain tensors and numbers only
+    assert state["format"] == "hapctl.cvae/1"
+
+
+def test_checkpoint_of_another_architecture_names_the_mismatch(tmp_path, rng) -> None:
+    a = OnlineTrainer(ModelConfig(first_width=200), seed=0)
+    path = a.save(tmp_path / "m.pt")
+    with pytest.raises(CheckpointError, match="first_width: checkpoint 200, model 300"):
+        OnlineTrainer(ModelConfig(), seed=0).load(path)
+    with pytest.raises(CheckpointError, match="condition_encoding: checkpoint 'fourier', model 'plain'"):
+        load_model(path, ModelConfig(first_width=200, condition_encoding="plain"))
+    # training settings may differ: the configured ones win
+    b = OnlineTrainer(ModelConfig(first_width=200, learning_rate=5e-4), seed=0)
+    b.load(path)
+    assert b.optimizer.param_groups[0]["lr"] == 5e-4
+
+
+def test_bad_checkpoint_files(tmp_path) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    with pytest.raises(CheckpointError, match="not found"):
+        tr.load(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        tr.load(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match="not a hapctl CVAE checkpoint"):
+        tr.load(other)
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "hapctl.cvae/1", "payload": threading.Lock}, evil)  # needs pickle
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        tr.load(evil)  # weights_only=True refuses arbitrary objects
+
+
+def test_divergence_stops_and_keeps_the_last_good_weights(rng) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    tr.add(*_data(rng, 100))
+    tr.train_for(0.5)
+    good, good_steps = _weights(tr), tr.steps
+    with torch.no_grad():  # a numerical blow-up between calls
+        tr.model.decoder[1].weight[0, 0] = float("nan")
+    with pytest.raises(TrainingDiverged, match="non-finite loss"):
+        tr.train_for(0.5)
+    assert _same(_weights(tr), good) and tr.steps == good_steps
+    tr.train_for(0.5)  # and training can go on from there
+    assert tr.steps == good_steps + 5
+
+
+def test_divergence_inside_a_call_restores_the_call_start(rng, monkeypatch) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    tr.add(*_data(rng, 100))
+    tr.train_for(0.3)
+    good = _weights(tr)
+    real_step = tr.optimizer.step
+    calls = {"n": 0}
+
+    def poisoned_step(*args, **kwargs):
+        calls["n"] += 1
+        out = real_step(*args, **kwargs)
+        if calls["n"] == 3:
+            with torch.no_grad():
+                tr.model.enc_mu.weight.fill_(float("inf"))
+        return out
+
+    monkeypatch.setattr(tr.optimizer, "step", poisoned_step)
+    with pytest.raises(TrainingDiverged):
+        tr.train_for(1.0)
+    assert _same(_weights(tr), good)
