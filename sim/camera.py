@@ -8,7 +8,7 @@ fixed height above the token. Each frame is rendered by projecting the tag image
 camera (a homography per planar tag, `cv2.warpPerspective` into the tag's bounding box only),
 which costs a few milliseconds instead of pybullet's getCameraImage.
 
-Motion blur: the carriage is rendered at several instants of the exposure window (one per pixel
+Motion blur: the carriage is rendered at several instants of the exposure window (two per pixel
 of travel, up to 12) and averaged, so a fast carriage smears along its path as on a real
 sensor. Noise: Gaussian read noise added to every pixel. Frames are stamped at mid-exposure.
 
@@ -270,4 +270,4 @@ class CameraModel:
         """How many instants to render for a carriage travel of `travel_mm` during the exposure."""
         c = self.config
         px_per_mm = c.fx_px / max(c.position_mm[2] - c.carriage_height_mm, 1.0)
-        return int(min(max(math.ceil(travel_mm * px_per_mm), 1), c.max_blur_samples))
+        return int(min(max(math.ceil(2.0 * travel_mm * px_per_mm), 1), c.max_blur_samples))

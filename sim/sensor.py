@@ -188,8 +188,8 @@ class FingerGeometry:
             s_sph = -b + math.sqrt(max(b * b - (p @ p - r * r), 0.0))
             q = p + s_sph * n
             if q[0] < 0.0:  # on the cylinder: (y + s ny)^2 + (z + s nz)^2 = r^2
-                a2 = ny * ny + nz * nz
-                b2 = py * ny + pz * nz
+                a2 = n[1] * n[1] + n[2] * n[2]
+                b2 = py * n[1] + pz * n[2]
                 c2 = py * py + pz * pz - r * r
                 s_cyl = (-b2 + math.sqrt(max(b2 * b2 - a2 * c2, 0.0))) / a2
                 q = p + s_cyl * n

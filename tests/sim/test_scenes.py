@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
-from sim.scenes import BUILTIN, SceneError, builtin_names, load_scene, render_scene, scene_from_mapping
+from sim.scenes import (
+    BUILTIN,
+    SceneError,
+    builtin_names,
+    load_scene,
+    render_scene,
+    scene_from_mapping,
+)
 
 
 def _write(path: Path, data: dict) -> Path:

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from sim.scenes import load_scene
-from sim.world import CarriageError, MountConfig, World, WorldConfig, WorldConfigError, contact_envelope
+from sim.world import (
+    CarriageError,
+    MountConfig,
+    World,
+    WorldConfig,
+    WorldConfigError,
+    contact_envelope,
+)
 
 
 def _slide(world: World, x0: float, y0: float, x1: float, y1: float, speed_mm_s: float = 60.0) -> None:
