@@ -1,0 +1,133 @@
+"""The held-out test set: a dense raster pass over the scene by a separate sensor pass.
+
+In simulation the pass runs in its own World with the run's seed (the same simulated BioTac
+unit: baselines and gains come from the seed) over a lawnmower path of `lane_mm` lanes, and
+keeps every window of three consecutive readings with the true carriage position at the last
+of them. It is collected once per scene, seed and settings and cached as an .npz file.
+Counts are stored raw, so that each run normalises them with its own tare.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hapctl.errors import DataError
+
+WINDOW = 3  # readings per training sample (the paper)
+
+
+@dataclass(frozen=True)
+class TestSet:
+    counts: np.ndarray  # (N, 3, 19) int: three consecutive readings, oldest first
+    c: np.ndarray  # (N, 2) mm: true position at the last reading
+    feature: np.ndarray  # (N,) bool: within the feature radius of an edge or object
+
+    def __len__(self) -> int:
+        return int(self.c.shape[0])
+
+    def x(self, normalise: Any) -> np.ndarray:
+        """The (N, 57) normalised inputs, readings concatenated oldest first."""
+        n = len(self)
+        return np.asarray(normalise(self.counts.reshape(n * WINDOW, -1)), dtype=np.float32).reshape(n, -1)
+
+
+def windows_from_frames(seq: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Indices i of frames that end a window of three consecutive sequence numbers."""
+    seq = np.asarray(seq)
+    if len(seq) < WINDOW:
+        return np.zeros(0, dtype=int)
+    ok = (seq[2:] - seq[1:-1] == 1) & (seq[1:-1] - seq[:-2] == 1)
+    return np.nonzero(ok)[0] + 2
+
+
+def raster_lanes(workspace_mm: tuple[float, float, float, float], lane_mm: float,
+                 margin_mm: float = 0.5) -> np.ndarray:
+    """Corner points of a lawnmower over the workspace: lanes along x, `lane_mm` apart in y."""
+    x0, y0, x1, y1 = workspace_mm
+    xa, xb = x0 + margin_mm, x1 - margin_mm
+    ys = np.arange(y0 + margin_mm, y1 - margin_mm + 1e-9, lane_mm)
+    pts = []
+    for i, y in enumerate(ys):
+        a, b = (xa, xb) if i % 2 == 0 else (xb, xa)
+        pts += [(a, y), (b, y)]
+    return np.array(pts, dtype=float)
+
+
+def collect_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
+                        speed_mm_s: float, feature_radius_mm: float) -> TestSet:
+    """Run the raster pass in a fresh lockstep simulator and window its readings."""
+    from hapctl.loop.plants import SimPlant
+
+    plant = SimPlant.create(scene, world_config, seed=seed)
+    try:
+        pts = raster_lanes(scene.workspace_mm, lane_mm)
+        feed = speed_mm_s * 60.0
+        gantry = plant.gantry
+        gantry.move_to(float(pts[0, 0]), float(pts[0, 1]), feed)
+        plant.rig.run_until_idle(timeout_s=600.0)
+        gantry.drain_commands()
+        plant.tactile.drain()  # the approach is not part of the pass
+        for x, y in pts[1:]:
+            gantry.move_to(float(x), float(y), feed)
+        frames = []
+        while gantry.busy():
+            plant.advance(1.0)
+            frames += plant.tactile.drain()
+        plant.advance(0.1)
+        frames += plant.tactile.drain()
+    finally:
+        plant.close()
+    if len(frames) < WINDOW:
+        raise DataError("the test pass produced no readings")
+    seq = np.array([f.seq for f in frames])
+    counts = np.stack([np.asarray(f.counts) for f in frames]).astype(np.int16)
+    pos = np.array([(f.x_mm, f.y_mm) for f in frames], dtype=float)
+    ends = windows_from_frames(seq, counts)
+    win = np.stack([counts[ends - 2], counts[ends - 1], counts[ends]], axis=1)
+    c = pos[ends]
+    feat = scene.feature_map().sample(c[:, 0], c[:, 1], "salient", radius_mm=feature_radius_mm)
+    return TestSet(win, c, np.asarray(feat, dtype=bool))
+
+
+def cache_dir() -> Path:
+    """$HAPCTL_CACHE, or ~/.cache/hapctl."""
+    env = os.environ.get("HAPCTL_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "hapctl"
+
+
+def cached_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
+                       speed_mm_s: float, feature_radius_mm: float,
+                       directory: Path | None = None) -> TestSet:
+    """`collect_sim_testset`, cached by scene content, seed and every setting that shapes it."""
+    from hapctl.config import to_mapping
+
+    key = json.dumps(
+        {
+            "scene": hashlib.sha256(np.ascontiguousarray(scene.height_mm).tobytes()
+                                    + np.ascontiguousarray(scene.material).tobytes()).hexdigest(),
+            "workspace": list(scene.workspace_mm),
+            "world": to_mapping(world_config) if world_config is not None else None,
+            "seed": seed, "lane_mm": lane_mm, "speed_mm_s": speed_mm_s,
+            "feature_radius_mm": feature_radius_mm, "format": 1,
+        },
+        sort_keys=True, default=str,
+    )
+    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+    folder = (directory or cache_dir()) / "testsets"
+    path = folder / f"{scene.name}-{seed}-{digest}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return TestSet(z["counts"], z["c"], z["feature"])
+    ts = collect_sim_testset(scene, world_config, seed, lane_mm, speed_mm_s, feature_radius_mm)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
+    np.savez(tmp, counts=ts.counts, c=ts.c, feature=ts.feature)
+    os.replace(tmp, path)
+    return ts
