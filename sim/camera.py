@@ -125,7 +125,7 @@ def tag_image(tag_id: int, cell_px: int, quiet_cells: int = 1, plate_grey: int =
 
 @dataclass
 class _Sprite:
-    image: np.ndarray  # float32 grey levels
+    image: np.ndarray  # (h, w, 2) float32: grey level, coverage
     corners_local_mm: np.ndarray  # (4, 2) corners of the image relative to the tag centre (x, y)
 
 
@@ -160,7 +160,10 @@ class CameraModel:
         self._sprite = self._make_sprite(c.carriage_tag_id, c.carriage_tag_mm, quiet_cells=2, grey=c.grey_plate)
         self._background = self._render_background()
         n = c.width_px * c.height_px
-        self._noise = (c.noise_grey * self.rng.standard_normal(n + 65536)).astype(np.float32)
+        noise = np.rint(c.noise_grey * self.rng.standard_normal(n + 65536))
+        self._noise_up = np.clip(noise, 0, 255).astype(np.uint8)
+        self._noise_down = np.clip(-noise, 0, 255).astype(np.uint8)
+        self._background_u8 = np.clip(self._background + 0.5, 0, 255).astype(np.uint8)
 
     # -- geometry -----------------------------------------------------------------------------
     @property
@@ -190,18 +193,21 @@ class CameraModel:
     # -- rendering ----------------------------------------------------------------------------
     def _make_sprite(self, tag_id: int, size_mm: float, quiet_cells: int, grey: int) -> _Sprite:
         cell_px = 16
-        img = tag_image(tag_id, cell_px, quiet_cells, plate_grey=grey).astype(np.float32)
+        grey_img = tag_image(tag_id, cell_px, quiet_cells, plate_grey=grey).astype(np.float32)
+        img = np.dstack([grey_img, np.ones_like(grey_img)])
         half = size_mm / TAG_CELLS * (TAG_CELLS / 2 + quiet_cells)
         # image corners (top-left, top-right, bottom-right, bottom-left) in tag-local mm, y up
         corners = np.array([[-half, half], [half, half], [half, -half], [-half, -half]])
         return _Sprite(img, corners)
 
-    def _warp(self, canvas: np.ndarray, alpha_acc: np.ndarray | None, sprite: _Sprite, centre: tuple[float, float, float], weight: float) -> None:
+    def _warp(self, canvas: np.ndarray, alpha_acc: np.ndarray | None, sprite: _Sprite, centre: tuple[float, float, float], weight: float, origin: tuple[int, int] = (0, 0)) -> None:
+        """Draw `sprite` centred at `centre` into `canvas`, a window of the frame whose top-left
+        pixel is `origin`: composed over it, or (with `alpha_acc`) accumulated with `weight`."""
         import cv2
 
         x, y, z = centre
         world = np.column_stack([sprite.corners_local_mm + np.array([x, y]), np.full(4, z)])
-        dst = self.project(world).astype(np.float32)
+        dst = self.project(world).astype(np.float32) - np.array(origin, dtype=np.float32)
         h, w = canvas.shape
         x0 = max(math.floor(dst[:, 0].min()) - 1, 0)
         y0 = max(math.floor(dst[:, 1].min()) - 1, 0)
@@ -209,12 +215,12 @@ class CameraModel:
         y1 = min(math.ceil(dst[:, 1].max()) + 2, h)
         if x1 <= x0 or y1 <= y0:
             return
-        sh, sw = sprite.image.shape
+        sh, sw = sprite.image.shape[:2]
         src = np.array([[0, 0], [sw, 0], [sw, sh], [0, sh]], dtype=np.float32) - 0.5
         H = cv2.getPerspectiveTransform(src, dst - np.array([x0, y0], dtype=np.float32))
-        size = (x1 - x0, y1 - y0)
-        col = cv2.warpPerspective(sprite.image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        a = cv2.warpPerspective(np.ones_like(sprite.image), H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # grey level and coverage warped together (a two-channel image)
+        both = cv2.warpPerspective(sprite.image, H, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        col, a = both[:, :, 0], both[:, :, 1]
         if alpha_acc is None:
             roi = canvas[y0:y1, x0:x1]
             roi *= 1.0 - a
@@ -245,26 +251,44 @@ class CameraModel:
 
     def render(self, path_xy_mm: np.ndarray) -> np.ndarray:
         """A frame with the carriage at the positions `path_xy_mm` (M, 2) sampled evenly over the
-        exposure window (motion blur); (H, W) uint8."""
+        exposure window (motion blur); (H, W) uint8. Only the carriage's bounding box is
+        composed in floating point; the read noise is added to the whole frame with saturation."""
+        import cv2
+
         c = self.config
-        frame = self._background.copy()
         path = np.atleast_2d(np.asarray(path_xy_mm, dtype=float))
         sprite = self._sprite
-        if len(path) == 1:
-            self._warp(frame, None, sprite, self.carriage_tag_centre(*path[0]), 1.0)
-        else:
-            col = np.zeros_like(frame)
-            alpha = np.zeros_like(frame)
-            wgt = 1.0 / len(path)
-            for x, y in path:
-                self._warp(col, alpha, sprite, self.carriage_tag_centre(x, y), wgt)
-            frame *= 1.0 - alpha
-            frame += col
+        h_img, w_img = self._background.shape
+        corners = []
+        for x, y in path[[0, -1]]:
+            cx, cy, cz = self.carriage_tag_centre(x, y)
+            world = np.column_stack([sprite.corners_local_mm + np.array([cx, cy]), np.full(4, cz)])
+            corners.append(self.project(world))
+        uv = np.concatenate(corners)
+        x0 = min(max(math.floor(uv[:, 0].min()) - 2, 0), w_img)
+        y0 = min(max(math.floor(uv[:, 1].min()) - 2, 0), h_img)
+        x1 = max(min(math.ceil(uv[:, 0].max()) + 3, w_img), x0)
+        y1 = max(min(math.ceil(uv[:, 1].max()) + 3, h_img), y0)
+        frame = self._background_u8.copy()
+        if x1 > x0 and y1 > y0:
+            roi = self._background[y0:y1, x0:x1].copy()
+            if len(path) == 1:
+                self._warp(roi, None, sprite, self.carriage_tag_centre(*path[0]), 1.0, (x0, y0))
+            else:
+                col = np.zeros_like(roi)
+                alpha = np.zeros_like(roi)
+                wgt = 1.0 / len(path)
+                for x, y in path:
+                    self._warp(col, alpha, sprite, self.carriage_tag_centre(x, y), wgt, (x0, y0))
+                roi *= 1.0 - alpha
+                roi += col
+            frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
         n = c.width_px * c.height_px
-        off = int(self.rng.integers(0, len(self._noise) - n))
-        frame += self._noise[off : off + n].reshape(c.height_px, c.width_px)
-        np.clip(frame, 0.0, 255.0, out=frame)
-        return (frame + 0.5).astype(np.uint8)
+        flat = frame.reshape(-1)
+        off = int(self.rng.integers(0, len(self._noise_up) - n))
+        cv2.add(flat, self._noise_up[off : off + n], dst=flat)
+        cv2.subtract(flat, self._noise_down[off : off + n], dst=flat)
+        return frame
 
     def blur_samples(self, travel_mm: float) -> int:
         """How many instants to render for a carriage travel of `travel_mm` during the exposure."""

@@ -601,9 +601,12 @@ def render_scene(scene: Scene, out: str | Path, dpi: int = 110) -> Path:
     x0, y0, x1, y1 = scene.extent_mm
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), constrained_layout=True)
     h = scene.height_mm
-    lo = max(float(h.min()), -1.0)
-    im = axes[0].imshow(h, origin="lower", extent=(x0, x1, y0, y1), cmap="viridis", vmin=lo, vmax=max(float(h.max()), lo + 0.1), interpolation="nearest")
-    fig.colorbar(im, ax=axes[0], label="height above token (mm)", shrink=0.85)
+    on = scene.labels >= 0
+    lo = min(float(h[on].min()), 0.0) if on.any() else float(h.min())
+    hi = max(float(h[on].max()) if on.any() else float(h.max()), lo + 0.1)
+    cmap_h = matplotlib.colormaps["viridis"].with_extremes(bad="#3b3b3b")  # off the token: the bed
+    im = axes[0].imshow(np.ma.masked_where(~on, h), origin="lower", extent=(x0, x1, y0, y1), cmap=cmap_h, vmin=lo, vmax=hi, interpolation="nearest")
+    fig.colorbar(im, ax=axes[0], label="height above token (mm); dark grey: bed, off the token", shrink=0.85)
     palette = ["#3b3b3b", "#cfe8f3", "#8c5a3c", "#f1d28a", "#7a7f87", "#3f9b4a", "#c06c84", "#6c5b7b", "#f67280", "#355c7d"]
     used = list(range(len(scene.materials)))
     cmap = ListedColormap([palette[k % len(palette)] for k in used])

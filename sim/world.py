@@ -20,17 +20,30 @@ rotates, which allows an exact shortcut (`contact_model="envelope"`, the default
 heightfield is replaced by its configuration-space surface, the height map dilated by the
 fingertip's underside (for each grid point, the highest the tip's hemisphere centre must sit so
 that no part of the fingertip penetrates the token), and PyBullet collides a small probe sphere
-(0.5 mm) centred on the hemisphere centre with that surface. Contact normals, normal forces
+(1 mm) centred on the hemisphere centre with the envelope of a fingertip 1 mm thinner (a ball
+swept over the thinner fingertip is the fingertip, so the probe's centre rests exactly where the
+hemisphere centre would). Contact normals, normal forces
 and friction are those of the real shape (for a translating body the configuration-space normal
 is the contact normal), the 0.5 mm resolution is kept, and the broadphase sees a handful of
 triangles per step instead of ~1500 for a 7 mm sphere on 0.5 mm cells (which ran at ~4-6 k
 steps/s here, below the real-time target). `contact_model="direct"` collides the fingertip's
 capsule with the raw token heightfield instead; it is slower and serves to check the shortcut.
 
-Materials act per cell: when the material under the tip changes, the token's friction
-coefficient and contact stiffness (the material's compliance) change with it. The sensor model
-(`sim.sensor`) reads the contact each 10 ms; the camera (`sim.camera`) renders frames on its
-own clock; ground truth is recorded beside every stream.
+Contact forces. PyBullet resolves the normal contact (rigid for hard materials; a contact
+stiffness in N/mm for the compliant ones, leather, tape, leaf: the token's stiffness is switched
+to that of the material under the tip). The window's normal force comes from the mount's
+momentum balance (the spring force applied plus the change of momentum of the moving mass,
+divided by the contact normal's vertical component), which is what the contact delivered;
+PyBullet's per-point normal forces also carry position-correction impulses that scatter from
+step to step while sliding. Friction is Coulomb's law with the coefficient of the material
+under the tip, against the sliding velocity in the contact plane (regularised below 1 mm/s), and
+its vertical part acts on the mount: the carriage is kinematic, so PyBullet's own friction
+would only reach the motion through the solver's tilted persistent contacts (a few per cent of
+spurious normal force on flat acrylic); it is off. The contact normal of the envelope model is
+the configuration-space surface's, which is exact.
+
+The sensor model (`sim.sensor`) reads the contact state of each 10 ms window; the camera
+(`sim.camera`) renders frames on its own clock; ground truth is recorded beside every stream.
 """
 
 from __future__ import annotations

@@ -244,3 +244,25 @@ def test_render_scene(tmp_path: Path) -> None:
     assert out.is_file() and out.stat().st_size > 5000
     with pytest.raises(SceneError, match="png"):
         render_scene(load_scene("tape"), tmp_path / "tape.jpg")
+
+
+def test_cli_scenes_list_and_show(tmp_path: Path, capsys) -> None:
+    import json
+
+    from hapctl.cli import main
+
+    assert main(["scenes", "list", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    names = [r["name"] for r in json.loads(out[-1])["scenes"]]
+    assert names == list(BUILTIN)
+    png = tmp_path / "leaf.png"
+    assert main(["scenes", "show", "leaf", "--out", str(png), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert png.is_file() and summary["out"] == str(png) and summary["name"] == "leaf"
+    # a scene file works the same way
+    f = _write(tmp_path / "mine.yaml", {"features": [{"shape": "circle", "center_mm": [70, 70], "radius_mm": 10, "height_mm": 1.0}]})
+    assert main(["scenes", "show", str(f), "--out", str(tmp_path / "mine.png")]) == 0
+    capsys.readouterr()
+    assert main(["scenes", "show", "no_such", "--out", str(png)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: no built-in scene")

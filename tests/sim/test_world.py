@@ -210,3 +210,16 @@ def test_worlds_do_not_interfere() -> None:
     assert all(np.array_equal(u, v) for u, v in zip(ref_a, got_a, strict=True))
     assert all(np.array_equal(u, v) for u, v in zip(ref_b, got_b, strict=True))
     assert not all(np.array_equal(u, v) for u, v in zip(got_a, got_b, strict=True))
+
+
+def test_bench_sim_command_reports_its_figures(capsys) -> None:
+    import json
+
+    from hapctl.cli import main
+
+    assert main(["bench", "sim", "--seconds", "0.1", "--camera-seconds", "0.1", "--repeats", "1", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("rtf_contact", "rtf_with_camera", "steps_per_s", "rtf_contact_cpu"):
+        assert r[key] > 0
+    assert r["tactile_hz"] == pytest.approx(100.0)
+    assert r["contact_fraction"] == 1.0
