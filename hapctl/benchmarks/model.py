@@ -1,8 +1,9 @@
 """The CVAE benchmark: entropy-map latency and training throughput (medians over repeats).
 
 `run_model_benchmark` times
-- `entropy_map` on a grid x grid map with `latents` latent vectors (the batched pass), and, for
-  reference, the plain way: the full decoder on all latent x cell pairs at once;
+- `entropy_map` on a grid x grid map with `latents` latent vectors (the batched pass, on as many
+  single-threaded workers as torch has threads), and, for reference, the plain way: the full
+  decoder on all latent x cell pairs in one float32 batch on torch's own threads;
 - optimiser steps of `OnlineTrainer` at the configured batch size (256) on synthetic data.
 The figures depend on the machine and on what else runs on it: report medians, and the thread
 count used (`torch_threads`).
@@ -47,8 +48,13 @@ def naive_entropy_pass(model: Any, cond_mm: np.ndarray, latents: np.ndarray) -> 
 
 def run_model_benchmark(config: ModelConfig | None = None, grid: int = 100, latents: int = 8,
                         repeats: int = 7, train_steps: int = 60, threads: int | None = None,
-                        seed: int = 0, reference: bool = True) -> dict[str, Any]:
-    """Time the entropy map and training; returns the benchmark's JSON summary."""
+                        train_threads: int | None = 1, seed: int = 0, reference: bool = True
+                        ) -> dict[str, Any]:
+    """Time the entropy map and training; returns the benchmark's JSON summary.
+
+    `threads`: torch threads of this process, which is also the entropy map's worker count
+    (default: torch's, the number of cores). `train_threads`: the trainer's torch threads
+    (OnlineTrainer's default 1; None uses `threads`)."""
     import torch
 
     from hapctl.model.entropy import cell_centres, entropy_map, grid_conditions, prior_latents
@@ -63,7 +69,7 @@ def run_model_benchmark(config: ModelConfig | None = None, grid: int = 100, late
             raise ConfigError(f"threads must be >= 1, got {threads}")
         torch.set_num_threads(threads)
     rng = np.random.default_rng(seed)
-    trainer = OnlineTrainer(cfg, seed=seed)
+    trainer = OnlineTrainer(cfg, seed=seed, threads=train_threads)
     field = FeatureField(workspace_mm=cfg.workspace_mm)
     c = uniform_positions(cfg.workspace_mm, 8192, rng)
     trainer.add(field.sample(c, rng), c)
@@ -102,6 +108,8 @@ def run_model_benchmark(config: ModelConfig | None = None, grid: int = 100, late
         "condition_encoding": cfg.condition_encoding,
         "parameters": model.n_parameters(),
         "torch_threads": torch.get_num_threads(),
+        "entropy_map_workers": torch.get_num_threads(),
+        "train_threads": train_threads if train_threads is not None else torch.get_num_threads(),
         "repeats": repeats,
         "targets": {"entropy_map_ms": 300.0, "train_steps_per_s": 80.0},
     })

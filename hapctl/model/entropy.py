@@ -8,8 +8,8 @@ entropy (the paper's eq. "simplified", where its log(sigma) means log of the var
 `entropy_map` evaluates it on a grid of conditions for several latent vectors in one batched
 pass and averages over the latents. The first decoder layer is affine in [z, f(c)], so its
 pre-activation is W_c f(c) + W_z z + b: the condition part is computed once per grid, the latent
-part once per latent, and the sum is fed on in row chunks (cache-sized), in inference mode, and
-only the variance head of the output layer is evaluated.
+part once per latent, and the sum is fed on in cache-sized blocks, in inference mode, on a few
+single-threaded workers, and only the variance head of the output layer is evaluated.
 
 `target_from_entropy` turns a map into the planner's target: shifted to be non-negative,
 normalised to unit mass, and raised by a constant so that at least `floor` of the mass lies on the
@@ -20,6 +20,8 @@ target is uniform (`uniform_target`).
 from __future__ import annotations
 
 import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -32,7 +34,7 @@ if TYPE_CHECKING:
 
     from hapctl.model.cvae import CVAE
 
-CHUNK_ROWS = 8192  # rows (latent x cell pairs) per block of the batched pass
+CHUNK_ROWS = 4096  # grid cells per block of the batched pass (one latent per block)
 
 
 def gaussian_entropy(logvar: np.ndarray | float, dim: int) -> np.ndarray:
@@ -95,8 +97,32 @@ def latents_from_data(model: CVAE, x: np.ndarray | None, c: np.ndarray | None, n
     return z.astype(np.float32)
 
 
-def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_rows: int) -> torch.Tensor:
-    """Mean over the latents of the decoder's log sigma^2 at every encoded condition row of `fc`."""
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # per worker thread: the caller's setting is left alone
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    with _POOLS_LOCK:
+        if workers not in _POOLS:
+            _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="hapctl-entropy",
+                                                 initializer=_one_thread)
+        return _POOLS[workers]
+
+
+def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_rows: int,
+                 workers: int) -> torch.Tensor:
+    """Mean over the latents of the decoder's log sigma^2 at every encoded condition row of `fc`.
+
+    Blocks of (one latent, `chunk_rows` cells) are independent: with `workers` > 1 they run on
+    that many threads with one torch thread each (robust on a loaded machine, where OpenMP
+    teams stall at every barrier). Each block writes its own rows, and the mean over latents is
+    taken in a fixed order, so the result does not depend on the worker count or scheduling."""
     import torch
     import torch.nn.functional as F
 
@@ -113,29 +139,37 @@ def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_row
     weights = [(layer.weight.t().contiguous(), layer.bias) for layer in rest]
     w_out = model.dec_logvar.weight.t().contiguous()
     b_out = model.dec_logvar.bias
-    slope = cfg.leaky_slope
-    n_cells = fc.shape[0]
-    total = torch.zeros(n_cells, dtype=torch.float32)
+    slope, lo, hi = cfg.leaky_slope, cfg.logvar_min, cfg.logvar_max
+    n_cells, n_lat = fc.shape[0], latents.shape[0]
+    out = torch.empty((n_lat, n_cells), dtype=torch.float32)
     rows = max(1, int(chunk_rows))
-    for k in range(latents.shape[0]):
-        for s in range(0, n_cells, rows):
+    blocks = [(k, s) for k in range(n_lat) for s in range(0, n_cells, rows)]
+
+    def run(block: tuple[int, int]) -> None:
+        k, s = block
+        with torch.inference_mode():
             h = cond_part[s:s + rows] + lat_part[k]
             F.leaky_relu(h, slope, inplace=True)
             for w, b in weights:
                 h = torch.addmm(b, h, w)
                 F.leaky_relu(h, slope, inplace=True)
-            raw = torch.addmm(b_out, h, w_out)[:, 0]
-            total[s:s + rows] += soft_bound(raw, cfg.logvar_min, cfg.logvar_max)
-    return total / latents.shape[0]
+            out[k, s:s + rows] = soft_bound(torch.addmm(b_out, h, w_out)[:, 0], lo, hi)
+
+    if workers > 1 and len(blocks) > 1:
+        list(_pool(workers).map(run, blocks))
+    else:
+        for block in blocks:
+            run(block)
+    return out.mean(dim=0)
 
 
 def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.ndarray,
-                chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
+                chunk_rows: int = CHUNK_ROWS, workers: int | None = None) -> np.ndarray:
     """H averaged over `latents` (L, latent_dim) on the grid `xs_mm` x `ys_mm`: shape (ny, nx), rows = y.
 
     One batched pass in inference mode (the model is in eval mode for it: no dropout); the
-    model's training mode is restored afterwards. Uses torch's current thread count.
-    """
+    model's training mode is restored afterwards. `workers` threads share the blocks of the
+    pass (default: torch's thread count of the calling thread)."""
     import torch
 
     from hapctl.model.cvae import as_tensor
@@ -144,13 +178,16 @@ def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.n
     xs = check_axis(xs_mm, "xs_mm")
     ys = check_axis(ys_mm, "ys_mm")
     z = check_latents(latents, cfg.latent_dim)
+    n_workers = torch.get_num_threads() if workers is None else int(workers)
+    if n_workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
     cond = grid_conditions(xs, ys)
     was_training = model.training
     model.eval()
     try:
         with torch.inference_mode():
             fc = model.encode_condition(as_tensor(cond))
-            mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows)
+            mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows, n_workers)
     finally:
         model.train(was_training)
     return gaussian_entropy(mean_logvar.numpy(), cfg.data_dim).reshape(ys.size, xs.size)

@@ -7,7 +7,10 @@ each optimiser step draws its batch (uniformly, with replacement) from all sampl
 that how much the model trains does not depend on how fast the machine is. All randomness of
 training (batches, dropout, reparameterisation noise) comes from one generator seeded with
 `seed`, and the initial weights from `seed` too: two trainers fed the same data in the same
-order (lockstep) end bit-for-bit equal at the same thread count.
+order (lockstep) end bit-for-bit equal. Training runs on `threads` torch threads (default 1,
+set for the calling thread during `train_for` and restored after): results then do not depend on
+the machine's core count, the other core stays free for collection and entropy maps, and a busy
+machine does not stall an OpenMP team at every one of the ~100 small kernels of a step.
 
 A non-finite loss stops training with TrainingDiverged; the model and optimiser are put back to
 the state after the last call that finished with finite weights. Checkpoints are plain
@@ -110,11 +113,14 @@ def load_model(path: str | Path, config: ModelConfig | None = None) -> CVAE:
 class OnlineTrainer:
     """Trains a CVAE on a growing, thread-safe dataset; budget in steps per second of data."""
 
-    def __init__(self, config: ModelConfig | None = None, seed: int = 0) -> None:
+    def __init__(self, config: ModelConfig | None = None, seed: int = 0, threads: int | None = 1) -> None:
         self.config = cfg = config if config is not None else ModelConfig()
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise ConfigError(f"seed must be an integer, got {seed!r}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ConfigError(f"threads must be a positive integer or None, got {threads!r}")
         self.seed = seed
+        self.threads = threads
         self.model = _seeded_model(cfg, seed)
         self.model.train()
         self.generator = torch.Generator().manual_seed(seed + 1)
@@ -204,9 +210,16 @@ class OnlineTrainer:
             return self._train(n_steps)
 
     def _train(self, n_steps: int) -> dict[str, float]:
-        t0 = time.perf_counter()
-        sums = self._run_steps(n_steps)
-        elapsed = time.perf_counter() - t0
+        prev = torch.get_num_threads()
+        if self.threads is not None and self.threads != prev:
+            torch.set_num_threads(self.threads)
+        try:
+            t0 = time.perf_counter()
+            sums = self._run_steps(n_steps)
+            elapsed = time.perf_counter() - t0
+        finally:
+            if torch.get_num_threads() != prev:
+                torch.set_num_threads(prev)
         if n_steps > 0:
             if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
                 self._restore_good()

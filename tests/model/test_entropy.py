@@ -72,6 +72,18 @@ def test_batched_map_equals_naive_per_cell_forward(encoding: str, rng) -> None:
     assert model.training  # mode restored
 
 
+def test_workers_do_not_change_the_map(rng) -> None:
+    torch.manual_seed(1)
+    model = CVAE(ModelConfig())
+    xs, ys = cell_centres(0, 145, 30), cell_centres(0, 145, 20)
+    z = rng.standard_normal((5, 6)).astype(np.float32)
+    one = entropy_map(model, xs, ys, z, chunk_rows=64, workers=1)
+    three = entropy_map(model, xs, ys, z, chunk_rows=64, workers=3)
+    np.testing.assert_array_equal(one, three)
+    with pytest.raises(ConfigError, match="workers"):
+        entropy_map(model, xs, ys, z, workers=0)
+
+
 def test_map_is_mean_over_latents(rng) -> None:
     torch.manual_seed(0)
     model = CVAE(ModelConfig())

@@ -205,3 +205,19 @@ def test_divergence_inside_a_call_restores_the_call_start(rng, monkeypatch) -> N
     with pytest.raises(TrainingDiverged):
         tr.train_for(1.0)
     assert _same(_weights(tr), good)
+
+
+def test_trainer_threads_are_its_own_and_restored(rng) -> None:
+    x, c = _data(rng, 100)
+    results = []
+    for caller_threads in (1, 2):
+        torch.set_num_threads(caller_threads)
+        tr = OnlineTrainer(SMALL, seed=4)  # threads=1 by default
+        tr.add(x, c)
+        tr.train_for(0.5)
+        assert torch.get_num_threads() == caller_threads  # restored
+        results.append(_weights(tr))
+    torch.set_num_threads(1)
+    assert _same(*results)  # independent of the caller's thread count
+    with pytest.raises(ConfigError, match="threads"):
+        OnlineTrainer(SMALL, threads=0)
