@@ -269,17 +269,20 @@ class GridCapture:
         n = len(self.tags_px)
         ids = sorted({i for d in self.tags_px for i in d})
         best, best_spread = None, -1.0
+        seen = {}
         for i in ids:
             pts = np.array([d[i] for d in self.tags_px if i in d])
+            spread = float(np.linalg.norm(pts.std(axis=0)))
+            seen[i] = f"{len(pts)}/{n} points, spread {spread:.0f} px"
             if len(pts) < max(4, min_seen_frac * n):
                 continue
-            spread = float(np.linalg.norm(pts.std(axis=0)))
             if spread > best_spread:
                 best, best_spread = i, spread
         if best is None or best_spread < 1.0:
+            detail = "; ".join(f"tag {i}: {v}" for i, v in seen.items()) or "no tags seen"
             raise CalibrationError(
-                f"no tag moved with the gantry (tags seen: {ids or 'none'}); is the carriage tag "
-                "in view?")
+                f"no tag was seen at {min_seen_frac:.0%} of the grid points while moving with the "
+                f"gantry ({detail}); is the carriage tag in view over the whole grid?")
         return best
 
 

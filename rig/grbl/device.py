@@ -510,17 +510,19 @@ class Grbl:
 
     def close(self) -> None:
         """Stop the threads and close the transport (does not move the machine)."""
+        if self._fault is not None and self._connected:
+            self._stop_done.wait(2.0)  # let the stop sequence reach the machine first
         self._closing = True
         self._stream_cancel.set()
-        for th in (self._streamer, self._poller):
+        # join every thread before closing the port: a reader still inside read() on a closed
+        # (and reused) file descriptor would steal another port's bytes
+        for th in (self._streamer, self._poller, self._reader):
             if th is not None and th is not threading.current_thread():
                 th.join(timeout=2.0)
         try:
             self.transport.close()
         except Exception:
             pass
-        if self._reader is not None and self._reader is not threading.current_thread():
-            self._reader.join(timeout=2.0)
         self._connected = False
         with self._cond:
             self._cond.notify_all()
@@ -548,6 +550,11 @@ class Grbl:
         if st is None:
             raise GrblConfigError("no status report received yet")
         return st.x_mm, st.y_mm
+
+    @property
+    def firmware(self) -> str:
+        """The version in the banner ("1.1h"), or "" before one was seen."""
+        return self._banner.version if self._banner is not None else ""
 
     @property
     def state(self) -> str:

@@ -578,16 +578,16 @@ class FakeCameraServer:
 
     def _run(self) -> None:
         self.srv.settimeout(0.2)
-        conn = None
-        while not self._stop and conn is None:
+        while not self._stop:  # one client at a time; the next may connect when it leaves
             try:
                 conn, _ = self.srv.accept()
             except TimeoutError:
                 continue
             except OSError:
                 return
-        if conn is None:
-            return
+            self._serve(conn)
+
+    def _serve(self, conn: socket.socket) -> None:
         t0 = time.monotonic()
         k = 0
         last = None

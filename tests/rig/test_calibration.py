@@ -104,7 +104,7 @@ def test_carriage_tag_is_the_one_that_moves() -> None:
         cap.tags_px.append({1: (600.0, 50.0), 5: (100.0 + 28 * k, 400.0 - 14 * k), 2: (600.0, 300.0)})
     assert cap.carriage_tag() == 5
     cal_cap = GridCapture([(0.0, 0.0)] * 5, [{1: (1.0, 1.0)}] * 5)
-    with pytest.raises(CalibrationError, match="no tag moved"):
+    with pytest.raises(CalibrationError, match="no tag was seen"):
         cal_cap.carriage_tag()
 
 

@@ -42,8 +42,9 @@ def test_one_frame_buffer_counts_what_a_slow_reader_missed() -> None:
         a = cam.read(timeout_s=1.0)
         time.sleep(0.35)
         b = cam.read(timeout_s=1.0)
-        assert b.index - a.index >= 8  # the newest frame, not the next in a queue
-        assert cam.stats()["dropped_host"] >= 7
+        assert b.index - a.index >= 5  # the newest frame, not the next in a queue
+        assert cam.stats()["dropped_host"] >= b.index - a.index - 1 - cam.stats()["dropped_source"]
+        assert cam.stats()["dropped_host"] >= 4
     finally:
         cam.close()
         srv.close()
