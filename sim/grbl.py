@@ -27,27 +27,35 @@ What it does as GRBL 1.1h does (documents: "Grbl v1.1 Interface", "Commands", "J
 - `$J=` jogs with G20/G21, G90/G91, G53, X Y Z, F (required: error:22), N; anything else is
   error:16 (command words) or error:36 (value words); soft limits turn a target outside the
   travel into error:15 without motion. Jogs are accepted in Idle or Jog only (error:8).
-- G-code: G0 G1 G4 G17 G20 G21 G53 G54 G90 G91 G94, M0 M1 M2 M3 M4 M5 M8 M9 M30, F N P S T X Y Z,
-  with GRBL's error codes for the common mistakes (1, 2, 20, 21, 22, 23, 25, 26, 27, 28, 36,
-  9 in alarm or while jogging). A G0/G1 target outside the soft limits raises ALARM:2 and waits
-  for a reset (a critical alarm, as GRBL does). Arcs, probing, G10/G28/G30/G92 are error:20.
+- G-code: G0 G1 G4 G10 L2/L20 G17 G20 G21 G53 G54..G59 G90 G91 G94, M0 M1 M2 M3 M4 M5 M8 M9 M30,
+  F L N P S T X Y Z, with GRBL's error codes for the common mistakes (1, 2, 20, 21, 22, 23, 25,
+  26, 27, 28, 29, 36, 9 in alarm or while jogging). A G0/G1 target outside the soft limits
+  raises ALARM:2 and waits for a reset (a critical alarm, as GRBL does). Arcs, probing,
+  G28/G30/G92 are error:20.
 - `!` feed hold (decelerate, Hold:1 -> Hold:0; during a jog it cancels the jog), `~` resume,
   0x85 jog cancel (decelerate within the limits, flush the queued jogs, back to Idle), 0x18 soft
   reset (ALARM:3 if it interrupts motion), `$X` unlock, `$H` homing, `$C` check mode (leaving
   it resets), `$G`, `$#`, `$I`, `$N`, `$SLP`, `$RST=`, `$` help.
 
-Deviations, chosen so that MPos equals the scene frame (the virtual rig's contract):
+Coordinates. The machine is set up as a homed X-Carve would be for the token:
 
-- The soft-limit box is [x0, x0 + $130] x [y0, y0 + $131] x [0, $132] in machine coordinates,
-  where (x0, y0) is the workspace's lower-left corner; that is GRBL's box for a machine built
-  with HOMING_FORCE_SET_ORIGIN homing towards -X -Y ($23=3), moved by the workspace corner. Z
-  has no travel ($132 = 0): the simulated carriage is XY only and reports z = 0.
-- The position survives resets (the virtual machine never loses steps). With homing enabled
-  ($22=1) power-up still starts in Alarm with `[MSG:'$H'|'$X' to unlock]` (HOMING_INIT_LOCK)
-  unless `homing_lock=False`. `$H` is a seek to the workspace corner at $25 followed by the
-  locate phase's duration (2 x $27 at $24) without further motion.
-- Work coordinates are G54 with zero offset (WCO:0,0,0); overrides are tracked and reported,
-  feed and rapid overrides change the planner's speeds.
+- `machine_origin="workspace"` (the default): GRBL built with HOMING_FORCE_SET_ORIGIN (`Z` in
+  `$I`'s options), homing towards -X -Y ($23=3), so machine positions live in
+  [0, $130] x [0, $131] with the machine zero at the workspace's lower-left corner (x0, y0) of
+  the scene, $130/$131 = the workspace's size. The G54 work offset is preset to (-x0, -y0, 0):
+  the work zero is the token's lower-left corner, so WPos = MPos - WCO is the scene frame (the
+  status reports MPos and, every few reports, `WCO:-x0,-y0,0`). G10 L2/L20 change the offsets
+  as on GRBL.
+- `machine_origin="scene"`: MPos is the scene frame itself (G54 zero, WCO:0,0,0) and the soft
+  limits are the box [x0, x0 + $130] x [y0, y0 + $131] in it: not a box a real GRBL can have
+  unless x0 = y0 = 0 (its box always has a corner at machine zero), so `$I` reports no `Z`.
+- Z has no travel ($132 = 0): the simulated carriage is XY only and reports z = 0.
+
+Deviations: the position survives resets (the virtual machine never loses steps). With homing
+enabled ($22=1) power-up still starts in Alarm with `[MSG:'$H'|'$X' to unlock]`
+(HOMING_INIT_LOCK) unless `homing_lock=False`. `$H` is a seek to the machine zero at $25
+followed by the locate phase's duration (2 x $27 at $24) without further motion. Overrides are
+tracked and reported; feed and rapid overrides change the planner's speeds.
 """
 
 from __future__ import annotations
@@ -86,6 +94,7 @@ ERR_WORD_REPEATED = 25
 ERR_NO_AXIS_WORDS = 26
 ERR_INVALID_LINE_NUMBER = 27
 ERR_VALUE_WORD_MISSING = 28
+ERR_UNSUPPORTED_COORD_SYS = 29
 ERR_G53_INVALID_MOTION_MODE = 30
 ERR_UNUSED_WORDS = 36
 
@@ -138,8 +147,9 @@ class GrblConfigError(ValueError):
 class GrblConfig:
     """How the emulated controller is set up (not the `$` settings a host can change)."""
 
-    workspace_mm: tuple[float, float, float, float] = (0.0, 0.0, 145.0, 145.0)  # x0, y0, x1, y1
-    start_mm: tuple[float, float] | None = None  # power-up position; None: the workspace centre
+    workspace_mm: tuple[float, float, float, float] = (0.0, 0.0, 145.0, 145.0)  # x0, y0, x1, y1, scene
+    start_mm: tuple[float, float] | None = None  # power-up position (scene); None: the workspace centre
+    machine_origin: str = "workspace"  # "workspace": machine zero at its corner; "scene": MPos = scene
     homing_lock: bool = True  # power up in Alarm when $22=1 (GRBL's HOMING_INIT_LOCK)
     eeprom_write_s: float = 0.02  # a settings write blocks the board (and loses bytes) this long
     settings: dict[int, float] = field(default_factory=dict)  # overrides of the defaults
@@ -152,6 +162,8 @@ class GrblConfig:
             sx, sy = self.start_mm
             if not (x0 <= sx <= x1 and y0 <= sy <= y1):
                 raise GrblConfigError(f"start_mm {self.start_mm!r} lies outside the workspace")
+        if self.machine_origin not in ("workspace", "scene"):
+            raise GrblConfigError(f"machine_origin must be 'workspace' or 'scene', got {self.machine_origin!r}")
         if not (self.eeprom_write_s >= 0 and math.isfinite(self.eeprom_write_s)):
             raise GrblConfigError(f"eeprom_write_s must be >= 0, got {self.eeprom_write_s!r}")
         for key in self.settings:
@@ -199,6 +211,7 @@ class _Modal:
     spindle_speed: float = 0.0
     tool: int = 0
     program: int = -1  # -1 running, 0/1 paused, 2/30 ended
+    coord: int = 0  # 0..5: G54..G59
 
 
 class GrblEmulator:
@@ -211,7 +224,17 @@ class GrblEmulator:
         for key, value in cfg.settings.items():
             self.settings[key] = value
         start = cfg.start_mm or ((x0 + x1) / 2.0, (y0 + y1) / 2.0)
-        self.planner = Planner(self._motion_limits(), start)
+        # machine = scene - origin; the box [box_lo, box_lo + travel] in machine coordinates
+        if cfg.machine_origin == "workspace":
+            self.origin_mm = (x0, y0)
+            self._box_lo = (0.0, 0.0)
+            default_g54 = [0.0 - x0, 0.0 - y0, 0.0]  # (no negative zero)
+        else:
+            self.origin_mm = (0.0, 0.0)
+            self._box_lo = (x0, y0)
+            default_g54 = [0.0, 0.0, 0.0]
+        self._coord_offsets = [default_g54] + [[0.0, 0.0, 0.0] for _ in range(5)]  # G54..G59 (EEPROM)
+        self.planner = Planner(self._motion_limits(), self.scene_to_machine(*start))
         self.time_s = 0.0
         self._out = bytearray()
         self._rx = bytearray()
@@ -243,7 +266,24 @@ class GrblEmulator:
     # ------------------------------------------------------------------ public interface
     @property
     def position_mm(self) -> tuple[float, float]:
+        """The carriage in the scene frame (what the World is stepped with)."""
+        x, y = self.planner.position_mm
+        return (x + self.origin_mm[0], y + self.origin_mm[1])
+
+    @property
+    def machine_position_mm(self) -> tuple[float, float]:
+        """MPos x, y."""
         return self.planner.position_mm
+
+    def scene_to_machine(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+        return (x_mm - self.origin_mm[0], y_mm - self.origin_mm[1])
+
+    @property
+    def wco_mm(self) -> tuple[float, float, float]:
+        """The work coordinate offset of the selected system (G92 and tool offsets are not
+        emulated): WPos = MPos - WCO."""
+        o = self._coord_offsets[self._modal.coord]
+        return (o[0], o[1], o[2])
 
     def read(self) -> bytes:
         """Bytes the controller has sent since the last call."""
@@ -306,6 +346,9 @@ class GrblEmulator:
         inches = bool(self.settings[13])
         x, y = self.planner.position_mm
         pos = (x, y, 0.0)
+        wco = self.wco_mm
+        if not mask & 1:
+            pos = (x - wco[0], y - wco[1], 0.0 - wco[2])
         scale, dec = (1.0 / MM_PER_INCH, 4) if inches else (1.0, 3)
         coords = ",".join(_fmt_float(v * scale, dec) for v in pos)
         parts = [self._state_text(), ("MPos:" if mask & 1 else "WPos:") + coords]
@@ -323,7 +366,7 @@ class GrblEmulator:
             self._wco_counter = (30 if busy else 10) - 1
             if self._ovr_counter == 0:
                 self._ovr_counter = 1
-            parts.append("WCO:" + ",".join(_fmt_float(0.0, dec) for _ in range(3)))
+            parts.append("WCO:" + ",".join(_fmt_float(v * scale, dec) for v in wco))
         if self._ovr_counter > 0:
             self._ovr_counter -= 1
         else:
@@ -347,7 +390,8 @@ class GrblEmulator:
         )
 
     def _travel_box(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
-        x0, y0, _, _ = self.config.workspace_mm
+        """The soft-limit box in machine coordinates."""
+        x0, y0 = self._box_lo
         s = self.settings
         return (x0, x0 + s[130]), (y0, y0 + s[131]), (0.0, s[132])
 
@@ -611,7 +655,7 @@ class GrblEmulator:
                 fmt_feed = _fmt_float(m.feed_mm_min / (MM_PER_INCH if m.inches else 1.0), 0 if not m.inches else 1)
                 prog = {0: "M0 ", 1: "M1 ", 2: "M2 ", 30: "M30 "}.get(m.program, "")
                 self._emit(
-                    f"[GC:G{m.motion} G54 G17 {'G20' if m.inches else 'G21'} "
+                    f"[GC:G{m.motion} G{54 + m.coord} G17 {'G20' if m.inches else 'G21'} "
                     f"{'G91' if m.incremental else 'G90'} G94 {prog}M{m.spindle} M{m.coolant} "
                     f"T{m.tool} F{fmt_feed} S{m.spindle_speed:.0f}]"
                 )
@@ -635,7 +679,9 @@ class GrblEmulator:
         if self.state not in ("Idle", "Alarm"):
             return ERR_IDLE_ERROR
         if line == "$#":
-            for name in ("G54", "G55", "G56", "G57", "G58", "G59", "G28", "G30", "G92"):
+            for k, off in enumerate(self._coord_offsets):
+                self._emit(f"[G{54 + k}:" + ",".join(f"{v:.3f}" for v in off) + "]")
+            for name in ("G28", "G30", "G92"):
                 self._emit(f"[{name}:0.000,0.000,0.000]")
             self._emit("[TLO:0.000]")
             self._emit("[PRB:0.000,0.000,0.000:0]")
@@ -651,7 +697,8 @@ class GrblEmulator:
             return 0
         if line == "$I":
             self._emit(f"[VER:{VERSION}.{BUILD_DATE}:{self._build_info}]")
-            self._emit(f"[OPT:V,{self.planner.limits.planner_blocks},{RX_BUFFER_BYTES}]")
+            codes = "VZ" if self.config.machine_origin == "workspace" else "V"
+            self._emit(f"[OPT:{codes},{self.planner.limits.planner_blocks},{RX_BUFFER_BYTES}]")
             return 0
         if line.startswith("$I="):
             self._build_info = line[3:]
@@ -742,7 +789,7 @@ class GrblEmulator:
         return 0
 
     def _start_homing(self) -> int | None:
-        x0, y0, _, _ = self.config.workspace_mm
+        x0, y0 = self._box_lo  # the machine zero's corner of the box
         self.state = "Home"
         self._homing_phase = "seek"
         feed = self.settings[25]
@@ -784,6 +831,7 @@ class GrblEmulator:
         non_modal: int | None = None
         units: bool | None = None
         distance: bool | None = None
+        coord: int | None = None
         g53 = False
         m_words: list[int] = []
         for letter, value, _raw in words:
@@ -805,6 +853,8 @@ class GrblEmulator:
                         if ival == 53:
                             g53 = True
                         non_modal = ival
+                    elif group == "coord":
+                        coord = ival - 54
                     elif group == "units":
                         units = ival == 20
                     elif group == "distance":
@@ -819,12 +869,12 @@ class GrblEmulator:
                         raise GrblError(ERR_MODAL_GROUP_VIOLATION)
                     groups[group] = ival
                     m_words.append(ival)
-            elif letter in "FNPSTXYZ":
+            elif letter in "FLNPSTXYZ":
                 if letter in values:
                     raise GrblError(ERR_WORD_REPEATED)
-                if letter in "FNPST" and value < 0:
+                if letter in "FLNPST" and value < 0:
                     raise GrblError(ERR_NEGATIVE_VALUE)
-                if letter in "NT" and value != int(value):
+                if letter in "LNT" and value != int(value):
                     raise GrblError(ERR_COMMAND_VALUE_NOT_INTEGER)
                 values[letter] = value
             else:
@@ -844,7 +894,7 @@ class GrblEmulator:
             if set(groups) - {"units", "distance", "non_modal"} or non_modal not in (None, 53):
                 raise GrblError(ERR_INVALID_JOG_COMMAND)
             feed = values["F"] * (MM_PER_INCH if inches else 1.0)
-            target = self._target(values, inches, incremental and not g53)
+            target = self._target(values, inches, incremental, g53)
             if self.settings[20] and not self._within_travel(target):
                 return ERR_TRAVEL_EXCEEDED
             # GRBL never plans below its minimum feed (1 mm/min), F0 included.
@@ -853,6 +903,8 @@ class GrblEmulator:
         dwell = non_modal == 4
         if dwell and "P" not in values:
             raise GrblError(ERR_VALUE_WORD_MISSING)
+        if non_modal == 10:
+            return self._g10(values, inches, motion is not None and axis_given, check_only)
         motion_mode = m.motion if motion is None else motion
         if g53 and motion_mode not in (0, 1):
             raise GrblError(ERR_G53_INVALID_MOTION_MODE)
@@ -868,7 +920,10 @@ class GrblEmulator:
             raise GrblError(ERR_UNUSED_WORDS)
         if check_only:
             return 0
-        move_to = self._target(values, inches, incremental and not g53) if axis_given else None
+        if coord is not None and coord != m.coord:
+            m.coord = coord
+            self._wco_counter = 0  # a changed offset shows in the next report
+        move_to = self._target(values, inches, incremental, g53) if axis_given else None
         # Commit the modal state.
         m.inches = inches
         m.incremental = incremental
@@ -927,7 +982,7 @@ class GrblEmulator:
     def _g_group(code: int) -> str | None:
         if code in (0, 1):
             return "motion"
-        if code in (4, 53):
+        if code in (4, 10, 53):
             return "non_modal"
         if code == 17:
             return "plane"
@@ -937,7 +992,7 @@ class GrblEmulator:
             return "distance"
         if code == 94:
             return "feed_mode"
-        if code == 54:
+        if 54 <= code <= 59:
             return "coord"
         return None
 
@@ -951,17 +1006,56 @@ class GrblEmulator:
             return "coolant"
         return None
 
-    def _target(self, values: dict[str, float], inches: bool, incremental: bool) -> tuple[float, float, float]:
+    def _target(self, values: dict[str, float], inches: bool, incremental: bool, g53: bool = False) -> tuple[float, float, float]:
+        """The machine-coordinate target of a block: G53 absolute machine, else G90 work
+        coordinates (plus the work offset) or G91 increments from the parser's position."""
         scale = MM_PER_INCH if inches else 1.0
         base = (*self.planner.planned_end_mm, 0.0)
+        wco = self.wco_mm
         out = []
         for i, axis in enumerate("XYZ"):
             if axis in values:
                 v = values[axis] * scale
-                out.append(base[i] + v if incremental else v)
+                if g53:
+                    out.append(v)
+                elif incremental:
+                    out.append(base[i] + v)
+                else:
+                    out.append(v + wco[i])
             else:
                 out.append(base[i])
         return (out[0], out[1], out[2])
+
+    def _g10(self, values: dict[str, float], inches: bool, motion_with_axes: bool, check_only: bool) -> int | None:
+        """G10 L2 Pn (set offset n) / G10 L20 Pn (offset so that the current position reads
+        the values); P0 is the active system. Stored as in EEPROM."""
+        if "L" not in values or "P" not in values:
+            raise GrblError(ERR_VALUE_WORD_MISSING)
+        if int(values["L"]) not in (2, 20):
+            raise GrblError(ERR_UNSUPPORTED_COMMAND)
+        if motion_with_axes:
+            raise GrblError(24)  # both want the axis words
+        p = int(values["P"])
+        if values["P"] != p or p > 6:
+            raise GrblError(ERR_UNSUPPORTED_COORD_SYS)
+        axes = [i for i, a in enumerate("XYZ") if a in values]
+        if not axes:
+            raise GrblError(ERR_NO_AXIS_WORDS)
+        unused = set(values) - set("LPXYZN")
+        if unused:
+            raise GrblError(ERR_UNUSED_WORDS)
+        if check_only or self.state == "Check":
+            return 0
+        idx = self._modal.coord if p == 0 else p - 1
+        scale = MM_PER_INCH if inches else 1.0
+        pos = (*self.planner.planned_end_mm, 0.0)
+        off = self._coord_offsets[idx]
+        for i in axes:
+            v = values["XYZ"[i]] * scale
+            off[i] = v if int(values["L"]) == 2 else pos[i] - v
+        if idx == self._modal.coord:
+            self._wco_counter = 0
+        return self._eeprom_write()
 
     def _queue_motion(self, target: tuple[float, float, float], feed_mm_min: float, kind: str) -> int | None:
         self._pending_motion = (target, feed_mm_min, kind)

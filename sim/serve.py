@@ -2,7 +2,11 @@
 
 `VirtualRig(ServeConfig(scene=...))` builds a World and three endpoints:
 
-- the gantry: a GRBL 1.1 controller (`sim.grbl.GrblEmulator`) on a pseudo-terminal. Bytes cross
+- the gantry: a GRBL 1.1 controller (`sim.grbl.GrblEmulator`) on a pseudo-terminal, set up as
+  a homed X-Carve: machine zero at the workspace's lower-left corner (HOMING_FORCE_SET_ORIGIN,
+  soft limits [0, $130] x [0, $131] = the reachable workspace), and the G54 work offset preset so
+  that the work frame is the scene frame (WPos = MPos - WCO = scene mm; z is 0).
+  `machine_origin="scene"` makes MPos itself the scene frame instead. Bytes cross
   the link at the UART's rate (115200 baud, 11.5 bytes/ms), so the 128-byte receive buffer fills
   as on the board. Opening the port resets the controller as the DTR pulse resets an Arduino:
   after `boot_s` (the bootloader; bytes sent meanwhile are lost) the banner comes. With soft
@@ -149,6 +153,7 @@ class ServeConfig:
     faults: tuple[Fault, ...] = ()
     camera: bool = True  # render and serve camera frames
     homing_lock: bool = True  # power up in Alarm until $H or $X (GRBL with $22=1)
+    machine_origin: str = "workspace"  # "workspace": MPos zero at the workspace corner, WPos = scene; "scene": MPos = scene
     biotac_extras: bool = False  # the bridge also sends pdc, tac, tdc
     boot_s: float = 0.5  # port open (DTR reset) to GRBL banner
     baud: int = 115200  # the gantry link's rate (10 bits per byte)
@@ -166,6 +171,8 @@ class ServeConfig:
             raise ServeError(f"baud: expected 1200..4000000, got {self.baud!r}")
         if not (math.isfinite(self.chunk_s) and 0.001 <= self.chunk_s <= 0.1):
             raise ServeError(f"chunk_s: expected 0.001..0.1 s, got {self.chunk_s!r}")
+        if self.machine_origin not in ("workspace", "scene"):
+            raise ServeError(f"machine_origin: expected 'workspace' or 'scene', got {self.machine_origin!r}")
         for name in ("camera_port", "control_port"):
             v = getattr(self, name)
             if not (isinstance(v, int) and -1 <= v <= 65535):
@@ -255,7 +262,8 @@ class VirtualRig:
         scene = load_scene(cfg.scene)
         self.scene = scene
         self.world = World(scene, WorldConfig(camera=cfg.camera, **cfg.world_overrides), seed=cfg.seed)
-        self.grbl = GrblEmulator(GrblConfig(workspace_mm=scene.workspace_mm, start_mm=self.world.carriage_mm(), homing_lock=cfg.homing_lock))
+        self.grbl = GrblEmulator(GrblConfig(workspace_mm=scene.workspace_mm, start_mm=self.world.carriage_mm(),
+                                            homing_lock=cfg.homing_lock, machine_origin=cfg.machine_origin))
         self._rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 8080]))
         self.bridge = BioTacBridge(extras=cfg.biotac_extras, seed=cfg.seed)
         self.gantry_port = PtyEndpoint()
@@ -324,6 +332,7 @@ class VirtualRig:
 
     def status(self) -> dict[str, Any]:
         x, y = self.grbl.position_mm
+        mx, my = self.grbl.machine_position_mm
         return {
             "t_sim_s": self.sim_time_s,
             "rtf": self.rtf,
@@ -332,8 +341,9 @@ class VirtualRig:
                 "path": self.gantry_port.path if self.gantry_port.present else None,
                 "connected": self.gantry_port.connected,
                 "state": self.grbl.state,
-                "x_mm": x,
+                "x_mm": x,  # scene frame (= WPos with the preset G54)
                 "y_mm": y,
+                "mpos_mm": [mx, my, 0.0],
                 "speed_mm_s": self.grbl.planner.speed_mm_s,
                 "rx_lost_bytes": self.grbl.rx_lost_bytes,
                 "replies_dropped": self.replies_dropped,
@@ -442,17 +452,17 @@ class VirtualRig:
                 g.receive(chunk)
         else:
             self._rx_budget = 0.0
-        before = g.planner.position_mm
+        before_scene, before_machine = g.position_mm, g.planner.position_mm
         g.step(dt)
-        x, y = g.planner.position_mm
+        x, y = g.position_mm
         try:
             self.world.step(x, y)
         except self._CarriageError:
             # the carriage reached the end of the simulated frame: a hard limit switch
             self.hard_limit_trips += 1
             g.trigger_alarm(1)
-            g.planner.set_position(*before)
-            self.world.step(*before)
+            g.planner.set_position(*before_machine)
+            self.world.step(*before_scene)
         for sample in self.world.poll_tactile():
             self.biotac_port.write(self.bridge.encode(sample))
         if self.config.camera:

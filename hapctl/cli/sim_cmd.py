@@ -14,6 +14,7 @@ def serve(
     fault: list[str] = typer.Option([], "--fault", help="DEVICE.KIND=VALUE, repeatable; e.g. biotac.crc=0.01, gantry.drop_reply=0.05, gantry.alarm=1@10, gantry.disconnect=5:2 (docs/virtual-rig.md)."),
     camera: bool = typer.Option(True, "--camera/--no-camera", help="Render and serve 30 Hz camera frames."),
     homing_lock: bool = typer.Option(True, "--homing-lock/--no-homing-lock", help="Power up in Alarm until $H or $X, as GRBL with homing enabled."),
+    machine_origin: str = typer.Option("workspace", "--machine-origin", help="'workspace': MPos zero at the workspace corner, G54 makes WPos the scene frame (as a homed X-Carve); 'scene': MPos is the scene frame."),
     biotac_extras: bool = typer.Option(False, "--biotac-extras", help="The bridge also sends pdc, tac, tdc."),
     boot_s: float = typer.Option(0.5, "--boot-s", help="Port open (DTR reset) to GRBL banner, seconds."),
     camera_port: int = typer.Option(0, "--camera-port", help="TCP port of the camera stream (0: any free port)."),
@@ -35,7 +36,7 @@ def serve(
 
         config = ServeConfig(
             scene=scene, seed=seed, faults=tuple(parse_fault(f) for f in fault), camera=camera,
-            homing_lock=homing_lock, biotac_extras=biotac_extras, boot_s=boot_s,
+            homing_lock=homing_lock, machine_origin=machine_origin, biotac_extras=biotac_extras, boot_s=boot_s,
             camera_port=camera_port, control_port=control_port,
         )
     except (ValueError, TypeError) as exc:

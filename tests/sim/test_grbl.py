@@ -409,7 +409,7 @@ def test_inch_reports(host: Host) -> None:
 
 
 def test_info_commands(host: Host) -> None:
-    assert host.command("$I")[-3:] == ["[VER:1.1h.20190830:]", "[OPT:V,15,128]", "ok"]
+    assert host.command("$I")[-3:] == ["[VER:1.1h.20190830:]", "[OPT:VZ,15,128]", "ok"]
     assert host.command("$G") == ["[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]", "ok"]
     assert host.command("$")[0].startswith("[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line")
     assert host.command("$N") == ["$N0=", "$N1=", "ok"]
@@ -432,3 +432,51 @@ def test_bad_config_is_named() -> None:
         GrblConfig(start_mm=(500.0, 0.0))
     with pytest.raises(GrblConfigError, match=r"\$999"):
         GrblConfig(settings={999: 1.0})
+
+
+def test_machine_and_work_coordinates() -> None:
+    # A token workspace at 7.5..137.5 mm: machine zero at its corner, G54 puts WPos on the scene.
+    g = GrblEmulator(GrblConfig(workspace_mm=(7.5, 7.5, 137.5, 137.5), start_mm=(72.5, 72.5), homing_lock=False))
+    h = Host(g)
+    h.lines()
+    h.send("?")
+    assert h.run(0.001) == ["<Idle|MPos:65.000,65.000,0.000|Bf:15,128|FS:0,0|WCO:-7.500,-7.500,0.000>"]
+    assert g.position_mm == (72.5, 72.5)  # the scene frame, for the World
+    assert h.command("$#")[0] == "[G54:-7.500,-7.500,0.000]"
+    assert h.command("$I")[-2] == "[OPT:VZ,15,128]"  # HOMING_FORCE_SET_ORIGIN: box [0, travel]
+    assert h.command("$J=G90X137.5Y7.5F7200") == ["ok"]  # work (scene) coordinates
+    h.run(1.0)
+    s = h.status()
+    assert (s["x"], s["y"]) == (130.0, 0.0)
+    assert g.position_mm == (137.5, 7.5)
+    assert h.command("$J=G90X137.6F100") == ["error:15"]
+    assert h.command("$J=G53X0Y0F7200") == ["ok"]  # machine coordinates
+    h.run(1.5)
+    assert g.position_mm == (7.5, 7.5)
+    # G10 L20: make the current point the work zero; G10 L2 sets an offset outright.
+    assert h.command("G10L20P1X0Y0") == ["ok"]
+    assert h.command("$#")[0] == "[G54:0.000,0.000,0.000]"
+    assert h.command("G10L2P0X-7.5Y-7.5") == ["ok"]
+    assert h.command("G10L2P7X0") == ["error:29"]
+    assert h.command("G10L2P1") == ["error:26"]
+    assert h.command("G10P1X0") == ["error:28"]
+    # G55 has its own (zero) offset: G90 targets are then machine positions.
+    assert h.command("G55G0X10Y10") == ["ok"]
+    h.run(1.0)
+    assert g.position_mm == (17.5, 17.5)
+    h.send(b"\x18")
+    h.run(0.01)
+    assert h.command("$G")[0].startswith("[GC:G0 G54 ")  # a reset selects G54 again
+
+
+def test_scene_machine_origin() -> None:
+    g = GrblEmulator(GrblConfig(workspace_mm=(7.5, 7.5, 137.5, 137.5), start_mm=(72.5, 72.5),
+                                homing_lock=False, machine_origin="scene"))
+    h = Host(g)
+    h.lines()
+    assert h.status()["x"] == 72.5
+    assert h.command("$I")[-2] == "[OPT:V,15,128]"
+    assert h.command("$J=G90X5F1000") == ["error:15"]
+    assert h.command("$J=G90X137.5F7200") == ["ok"]
+    h.run(1.0)
+    assert h.status()["x"] == 137.5 == g.position_mm[0]

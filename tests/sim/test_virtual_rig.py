@@ -25,7 +25,7 @@ serial = pytest.importorskip("serial")
 pytestmark = pytest.mark.pty
 
 HAPCTL = str(Path(sys.executable).parent / "hapctl")
-STATUS_RE = re.compile(r"<(?P<state>[A-Za-z]+(:\d)?)\|MPos:(?P<x>-?[\d.]+),(?P<y>-?[\d.]+),(?P<z>-?[\d.]+)\|Bf:(?P<bf>\d+),(?P<rx>\d+)\|FS:(?P<f>\d+),\d+")
+STATUS_RE = re.compile(r"<(?P<state>[A-Za-z]+(:\d)?)\|MPos:(?P<x>-?[\d.]+),(?P<y>-?[\d.]+),(?P<z>-?[\d.]+)\|Bf:(?P<bf>\d+),(?P<rx>\d+)\|FS:(?P<f>\d+),\d+(\|WCO:(?P<wx>-?[\d.]+),(?P<wy>-?[\d.]+),-?[\d.]+)?")
 ACCEL = 500.0
 
 
@@ -174,6 +174,7 @@ class VirtualRigClient:
         self.ctl_buf = b""
         self.lines: list[str] = []
         self.buf = b""
+        self.wco = (math.nan, math.nan)
         assert "Grbl 1.1h ['$' for help]" in self.wait_for(lambda ln: ln.startswith("Grbl"), 5.0)
 
     # gantry ----------------------------------------------------------------------------------
@@ -208,7 +209,12 @@ class VirtualRigClient:
         m = STATUS_RE.match([ln for ln in lines if ln.startswith("<")][-1])
         assert m, lines
         d = m.groupdict()
-        return {"state": d["state"], "x": float(d["x"]), "y": float(d["y"]), "f": float(d["f"]), "bf": int(d["bf"]), "rx": int(d["rx"])}
+        if d["wx"] is not None:
+            self.wco = (float(d["wx"]), float(d["wy"]))
+        # as a host does: the scene (work) frame is WPos = MPos - WCO
+        x, y = float(d["x"]) - self.wco[0], float(d["y"]) - self.wco[1]
+        return {"state": d["state"], "x": round(x, 3), "y": round(y, 3), "mx": float(d["x"]), "my": float(d["y"]),
+                "f": float(d["f"]), "bf": int(d["bf"]), "rx": int(d["rx"])}
 
     def wait_idle(self, timeout: float = 5.0) -> dict:
         end = time.monotonic() + timeout
@@ -283,6 +289,8 @@ def test_status_reports_and_settings(vrig: VirtualRigClient) -> None:
     vrig.reset()
     s = vrig.status()
     assert (s["state"], s["x"], s["y"], s["bf"], s["rx"]) == ("Idle", 72.5, 72.5, 15, 128)
+    assert vrig.wco == (-7.5, -7.5) and (s["mx"], s["my"]) == (65.0, 65.0)  # machine zero at the workspace corner
+    assert "[OPT:VZ,15,128]" in vrig.command("$I")
     out = vrig.command("$$")
     settings = dict(line.split("=", 1) for line in out if line.startswith("$"))
     assert settings["$110"] == "7200.000" and settings["$120"] == "500.000"
@@ -323,7 +331,8 @@ def test_jog_cancel_stops_within_the_deceleration_distance(vrig: VirtualRigClien
         time.sleep(0.01)
     vrig.gantry.write(b"\x85")
     during = []
-    for _ in range(60):
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
         s = vrig.status()
         during.append(s)
         if s["state"] == "Idle":
