@@ -435,6 +435,53 @@ def test_bad_options_are_one_line_errors(capsys) -> None:
     assert "0..1" in capsys.readouterr().err
 
 
+def test_rig_drivers_run_unmodified(vrig: VirtualRigClient) -> None:
+    """rig's GRBL driver, BioTac reader and camera client against the virtual rig."""
+    import numpy as np
+
+    rig_grbl = pytest.importorskip("rig.grbl")
+    from rig.biotac import BiotacReader
+    from rig.camera import Camera
+
+    vrig.gantry.close()  # one client per port
+    try:
+        g = rig_grbl.Grbl.open(vrig.info["gantry"])
+        try:
+            assert g.limits.workspace_mm == (7.5, 7.5, 137.5, 137.5)  # inferred from $$, $I, WCO
+            assert g.limits.vmax_mm_s == (120.0, 120.0) and g.limits.amax_mm_s2 == (500.0, 500.0)
+            x0, y0 = g.position_mm()
+            t = np.linspace(0.0, 1.5, 151)
+            x, y = x0 + 15 * np.sin(2 * np.pi * t / 1.5), y0 + 8 * np.sin(4 * np.pi * t / 1.5)
+            g.follow(t, x, y)
+            end = time.monotonic() + 10
+            while g.busy() and time.monotonic() < end:
+                time.sleep(0.05)
+            assert not g.busy()
+            status = g.drain_status()
+            assert len(status) > 10 and g.drain_commands()
+            for st in status[::5]:  # reported positions lie on the planned curve
+                assert np.min(np.hypot(x - st.x_mm, y - st.y_mm)) < 1.0
+        finally:
+            g.close()
+        reader = BiotacReader.open(vrig.info["biotac"])
+        try:
+            time.sleep(0.5)
+            frames = reader.drain()
+            assert len(frames) > 20 and all(f.counts.shape == (19,) for f in frames)
+        finally:
+            reader.close()
+        cam = Camera(vrig.info["camera"])
+        try:
+            frame = cam.read(timeout_s=5.0)
+            assert (frame.width, frame.height) == (1280, 720)
+        finally:
+            cam.close()
+    finally:
+        vrig.gantry = serial.Serial(vrig.info["gantry"], 115200, timeout=0.05)
+        vrig.buf = b""
+        vrig.wait_for(lambda ln: ln.startswith("Grbl"), 5.0)  # opening resets the board
+
+
 def test_disconnect_and_reconnect(vrig: VirtualRigClient) -> None:
     """Last: the gantry port vanishes and comes back on a new path."""
     assert vrig.control("disconnect gantry 0.5")["ok"]
