@@ -14,8 +14,11 @@ silicone over about 2 mm of conductive fluid) flattens under that force; the mod
 fingertip by `delta = F / skin_stiffness_n_mm` into the fine (0.5 mm) height map and spreads the
 force over the overlap, pressure proportional to the local overlap (a Winkler layer). The result
 is a set of load points on the skin with their forces: one blob on flat acrylic, a line of load
-along an edge, two blobs straddling a tape border. Averaging the contact over the 10 ms of each
-sample is done by evaluating the footprint at several physics steps of the window.
+along an edge, two blobs straddling a tape border. The contact state is averaged over the 10 ms
+of each sample: mean normal force (from the mount's momentum balance), mean friction, mean
+speed, and the footprint at the window's mean pose (or, with `footprint_poses` > 1, the mean of
+the footprints at several steps of the window, which smears an edge crossing over the window;
+the BioTac itself reads its electrodes one after another within its frame).
 
 Electrodes (`BioTacModel`). Each 100 Hz sample, electrode e (counts, 12 bit) reads
 
@@ -225,7 +228,8 @@ class SensorConfig:
     warmup_tau_s: float = 900.0  # warm-up time constant (s)
     drift_walk_counts: float = 0.3  # random-walk drift (counts / sqrt(s))
     contact_threshold_n: float = 0.02  # below this normal force the tip is not in contact
-    footprint_poses: int = 3  # physics steps of each 10 ms window whose footprint is averaged
+    footprint_poses: int = 1  # 1: the footprint of the window's mean pose; n > 1: the mean of
+    #                           the footprints of n steps spread over the window
 
     def __post_init__(self) -> None:
         _fin(self.skin_stiffness_n_mm, 0.05, 100.0, "sensor.skin_stiffness_n_mm")
@@ -312,6 +316,10 @@ class FootprintGrid:
         ok = np.isfinite(gx) & np.isfinite(gy) & np.isfinite(hxx) & np.isfinite(hyy) & np.isfinite(hxy)
         self.gx, self.gy = np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)
         self.hxx, self.hyy, self.hxy = (np.where(ok, v, 0.0) for v in (hxx, hyy, hxy))
+        # Taylor coefficients as one matrix: underside(e) = [1, ex, ey, ex^2/2, ey^2/2, ex ey] @ taylor
+        self.taylor = np.stack([dz, self.gx, self.gy, self.hxx, self.hyy, self.hxy])
+        self.dx_cells = dj * cell_mm
+        self.dy_cells = di * cell_mm
 
 
 def skin_load(
@@ -343,19 +351,35 @@ def skin_load(
     i0 = np.floor(fi).astype(int)
     j0 = np.floor(fj).astype(int)
     base = (i0 + grid.pad) * grid.stride + (j0 + grid.pad)
-    flat = base[:, None] + grid.offsets[None, :]
     # the underside at each pose's sub-cell offset e (cell centre minus pose), second order
-    ex = ((j0 + 0.5 - fj) * cell)[:, None]
-    ey = ((i0 + 0.5 - fi) * cell)[:, None]
-    dz_all = grid.dz + grid.gx * ex + grid.gy * ey + 0.5 * (grid.hxx * ex * ex + grid.hyy * ey * ey) + grid.hxy * ex * ey
-    gap_all = poses[:, 2:3] + dz_all - grid.heights[flat]
+    ex = (j0 + 0.5 - fj) * cell
+    ey = (i0 + 0.5 - fi) * cell
+    basis = np.stack([np.ones_like(ex), ex, ey, 0.5 * ex * ex, 0.5 * ey * ey, ex * ey], axis=1)
+    dz_all = basis @ grid.taylor  # (K, E)
     delta = forces / skin_stiffness_n_mm
+    if n_pose == 1:  # the common case, without the per-pose bookkeeping
+        flat = base[0] + grid.offsets
+        gap1 = poses[0, 2] + dz_all[0] - grid.heights[flat]
+        gmin1 = gap1.min()
+        if gmin1 > contact_gap_mm:
+            return np.zeros((0, 3)), np.zeros(0), np.zeros((0, 2))
+        over1 = delta[0] - (gap1 - gmin1)
+        idx = np.flatnonzero(over1 > 0)
+        w1 = over1[idx]
+        pts = np.empty((len(idx), 3))
+        pts[:, 0] = grid.dx_cells[idx] + ex[0]
+        pts[:, 1] = grid.dy_cells[idx] + ey[0]
+        pts[:, 2] = dz_all[0, idx]
+        xys = pts[:, :2] + poses[0, :2]
+        return pts, forces[0] * w1 / w1.sum() / k_poses, xys
+    flat = base[:, None] + grid.offsets[None, :]
+    gap_all = poses[:, 2:3] + dz_all - grid.heights[flat]
     cand = gap_all - gap_all.min(axis=1, keepdims=True) < delta[:, None]
     kk, ee = np.nonzero(cand)
-    xc = grid.origin_mm[0] + (j0[kk] + grid.dj[ee] + 0.5) * cell
-    yc = grid.origin_mm[1] + (i0[kk] + grid.di[ee] + 0.5) * cell
-    dx = xc - poses[kk, 0]
-    dy = yc - poses[kk, 1]
+    dx = grid.dx_cells[ee] + ex[kk]
+    dy = grid.dy_cells[ee] + ey[kk]
+    xc = poses[kk, 0] + dx
+    yc = poses[kk, 1] + dy
     dz = dz_all[kk, ee]
     gap = gap_all[kk, ee]
     # kk is sorted (row-major nonzero): per-pose minima by reduceat over the pose boundaries

@@ -249,26 +249,21 @@ def _quat_z_to(u: np.ndarray) -> list[float]:
     return [*(axis * math.sin(ang / 2)).tolist(), math.cos(ang / 2)]
 
 
-@dataclass
 class _Window:
-    """Contact state of the running 10 ms tactile window, one entry per physics step."""
+    """Running sums of the contact state over the current 10 ms tactile window."""
 
-    n: int
-    x: np.ndarray = field(init=False)
-    y: np.ndarray = field(init=False)
-    z: np.ndarray = field(init=False)
-    f: np.ndarray = field(init=False)
-    fr: np.ndarray = field(init=False)
-    v: np.ndarray = field(init=False)
-    q: np.ndarray = field(init=False)
-    fnz: np.ndarray = field(init=False)
-    fa: np.ndarray = field(init=False)
-    k: int = 0
-    qd0: float = 0.0
+    __slots__ = ("f", "fa", "fnz", "frx", "fry", "frz", "k", "poses", "q", "qd0", "qmax", "qmin", "v", "x", "y", "z")
 
-    def __post_init__(self) -> None:
-        self.x, self.y, self.z, self.f, self.v, self.q, self.fnz, self.fa = (np.zeros(self.n) for _ in range(8))
-        self.fr = np.zeros((self.n, 3))
+    def __init__(self) -> None:
+        self.reset(0.0)
+
+    def reset(self, qd0: float) -> None:
+        self.k = 0
+        self.qd0 = qd0
+        self.f = self.fa = self.fnz = self.frx = self.fry = self.frz = 0.0
+        self.v = self.q = self.x = self.y = self.z = 0.0
+        self.qmin, self.qmax = math.inf, -math.inf
+        self.poses: list[tuple[float, float, float]] = []
 
 
 class World:
@@ -387,9 +382,10 @@ class World:
         self._mu = 0.0
 
         self._spp = round(cfg.physics_hz / cfg.tactile_hz)
-        self._win = _Window(self._spp)
-        pose_idx = np.linspace(self._spp - 1, 0, min(cfg.sensor.footprint_poses, self._spp))
-        self._pose_idx = np.unique(np.round(pose_idx).astype(int))
+        self._win = _Window()
+        n_poses = min(cfg.sensor.footprint_poses, self._spp)
+        # one pose: the window's mean pose; more: evenly spread steps of the window
+        self._pose_steps = frozenset() if n_poses == 1 else frozenset(np.round(np.linspace(self._spp - 1, 0, n_poses)).astype(int).tolist())
         self._seq = 0
         self._tactile: list[TactileSample] = []
         self._frames: list[CameraFrame] = []
@@ -490,7 +486,7 @@ class World:
         self._hist_t[:] = self.time_s
         self._hist_x[:] = x_mm
         self._hist_y[:] = y_mm
-        self._win.k = 0
+        self._win.reset(0.0)
 
     def _update_material(self) -> None:
         self._cell = cell = self.scene.index(self._x, self._y)
@@ -560,17 +556,31 @@ class World:
         self._update_material()
         w = self._win
         if w.k == 0:
-            w.qd0 = self._qd
+            w.reset(self._qd)
         applied = self._physics(x_mm, y_mm, vx, vy)
         self._steps += 1
         self.time_s = self._steps * dt
         h = self._steps % len(self._hist_t)
         self._hist_t[h], self._hist_x[h], self._hist_y[h] = self.time_s, x_mm, y_mm
-        k = w.k
-        w.x[k], w.y[k], w.z[k], w.f[k], w.v[k], w.q[k] = x_mm, y_mm, self._zc0_mm + self._q * 1000.0, self._force, speed, self._q * 1000.0
-        w.fnz[k], w.fa[k] = self._force_nz, applied
-        w.fr[k] = self._friction
-        w.k = k + 1
+        q_mm = self._q * 1000.0
+        z_mm = self._zc0_mm + q_mm
+        fr = self._friction
+        w.x += x_mm
+        w.y += y_mm
+        w.z += z_mm
+        w.f += self._force
+        w.fnz += self._force_nz
+        w.fa += applied
+        w.frx += fr[0]
+        w.fry += fr[1]
+        w.frz += fr[2]
+        w.v += speed
+        w.q += q_mm
+        w.qmin = min(w.qmin, q_mm)
+        w.qmax = max(w.qmax, q_mm)
+        if w.k in self._pose_steps:
+            w.poses.append((x_mm, y_mm, z_mm))
+        w.k += 1
         if w.k == self._spp:
             self._emit_tactile()
             w.k = 0
@@ -594,14 +604,15 @@ class World:
         the mount, where the joint limit also pushes, the reported forces are used."""
         w = self._win
         m = self.config.mount
-        reported = float(w.f.mean())
+        n = self._spp
+        reported = w.f / n
         if reported <= 0.0:
             return 0.0
-        if w.q.min() <= 1e-4 or w.q.max() >= m.travel_mm - 1e-4:
+        if w.qmin <= 1e-4 or w.qmax >= m.travel_mm - 1e-4:
             return reported
-        t_win = self._spp * self.dt_s
-        vertical = float(w.fa.mean()) + m.moving_mass_kg * (self._qd - w.qd0) / t_win
-        nz = float(w.fnz.sum() / w.f.sum())
+        t_win = n * self.dt_s
+        vertical = w.fa / n + m.moving_mass_kg * (self._qd - w.qd0) / t_win
+        nz = w.fnz / w.f
         if nz < 0.2:
             return reported
         return max(vertical / nz, 0.0)
@@ -609,16 +620,16 @@ class World:
     def _emit_tactile(self) -> None:
         w = self._win
         cfg = self.config.sensor
+        n = self._spp
         mean_f = self.window_normal_force()
-        friction = w.fr.mean(axis=0)
-        speed = float(w.v.mean())
+        friction = np.array([w.frx / n, w.fry / n, w.frz / n])
+        speed = w.v / n
         material = ""
         load = SkinLoad.empty(speed)
         if mean_f > cfg.contact_threshold_n:
-            idx = self._pose_idx
-            poses = np.column_stack([w.x[idx], w.y[idx], w.z[idx]])
+            poses = np.array(w.poses) if w.poses else np.array([[w.x / n, w.y / n, w.z / n]])
             sc = self.scene
-            rel, loads, xys = skin_load(self._footprint, cfg.skin_stiffness_n_mm, poses, np.full(len(idx), mean_f))
+            rel, loads, xys = skin_load(self._footprint, cfg.skin_stiffness_n_mm, poses, np.full(len(poses), mean_f))
             if len(loads):
                 loads = loads * (mean_f / loads.sum())
                 cx, cy = (xys * loads[:, None]).sum(axis=0) / loads.sum()
@@ -647,7 +658,7 @@ class World:
                 y_mm=self._y,
                 force_n=mean_f,
                 friction_n=(float(friction[0]), float(friction[1]), float(friction[2])),
-                deflection_mm=float(w.q.mean()),
+                deflection_mm=w.q / n,
                 speed_mm_s=speed,
                 material=material,
                 response_counts=resp,
