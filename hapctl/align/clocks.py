@@ -1,0 +1,308 @@
+"""Clock and latency estimation, once per run, stored with it (`ClockEstimates.to_dict`).
+
+- Camera latency and status lag, against the gantry's plan: the displacement a stream shows
+  between two consecutive records is cross-correlated with the commanded displacement over the
+  same interval shifted back by a trial latency L (normalised, summed over both axes). The
+  correlation is evaluated on a grid of L (`latency_step_s`) and the peak refined by a parabola
+  through the best grid point and its neighbours (a sub-frame peak fit). Displacements rather
+  than positions make the estimate blind to a constant calibration offset; using the
+  interval of the records themselves (not a resampled grid) makes it unbiased for dropped frames
+  and irregular arrival. Without commands the status reports (shifted by the nominal status lag)
+  are the reference for the camera.
+- BioTac clock: receive time = true host time + a non-negative delivery delay, so the line
+  host = a + b * device that matters is a lower envelope of the (device, receive) points. It is
+  fitted as a low quantile (`tactile_quantile`) regression: for every slope b the best a is the
+  quantile of receive - b * device, and b minimises the pinball loss (convex, found by bounded
+  scalar minimisation). Late deliveries (USB stalls, bursts) do not move it; a few early outliers
+  cannot either, unlike a minimum.
+
+A latency that cannot be estimated (too little motion, a weak or boundary peak, a missing stream)
+falls back to the nominal value of AlignConfig, and the reason is listed in `warnings`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from hapctl.align import streams
+from hapctl.align.config import AlignConfig
+from hapctl.errors import DataError
+
+
+@dataclass(frozen=True)
+class ClockEstimates:
+    """Latencies and the BioTac clock of one run. Times in seconds, drift in ppm."""
+
+    camera_latency_s: float = math.nan  # mid-exposure to host arrival
+    camera_latency_source: str = "none"  # "xcorr" | "nominal" | "none"
+    camera_latency_corr: float = math.nan  # normalised correlation at the peak
+    status_lag_s: float = math.nan  # machine sample to host arrival
+    status_lag_source: str = "none"
+    status_lag_corr: float = math.nan
+    tactile_offset_s: float = math.nan  # device minus host time at tactile_ref_host_s
+    tactile_drift_ppm: float = math.nan  # device clock rate minus host rate (ppm)
+    tactile_ref_host_s: float = 0.0
+    tactile_source: str = "none"  # "fit" | "none"
+    tactile_delay_median_s: float = math.nan  # median receive delay above the fitted line
+    tactile_frames: int = 0
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    @staticmethod
+    def nominal(config: AlignConfig | None = None) -> ClockEstimates:
+        """The configured nominal latencies; no tactile clock."""
+        c = config or AlignConfig()
+        return ClockEstimates(camera_latency_s=c.camera_latency_s,
+                              camera_latency_source="nominal", status_lag_s=c.status_lag_s,
+                              status_lag_source="nominal")
+
+    def tactile_offset_at(self, t_host_s: float | np.ndarray) -> np.ndarray | float:
+        """Device minus host time at the given host time(s)."""
+        return self.tactile_offset_s + 1e-6 * self.tactile_drift_ppm * (
+            np.asarray(t_host_s) - self.tactile_ref_host_s)
+
+    def tactile_to_host(self, t_device_s: Any) -> np.ndarray:
+        """Host time at which a BioTac sample stamped `t_device_s` was taken."""
+        if not math.isfinite(self.tactile_offset_s) or not math.isfinite(self.tactile_drift_ppm):
+            raise DataError("no BioTac clock estimate: estimate_clocks needs tactile frames")
+        d = 1e-6 * self.tactile_drift_ppm
+        td = np.asarray(t_device_s, dtype=float)
+        return (td - self.tactile_offset_s + d * self.tactile_ref_host_s) / (1.0 + d)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["warnings"] = list(self.warnings)
+        return out
+
+    @staticmethod
+    def from_dict(data: Mapping[str, Any]) -> ClockEstimates:
+        known = {f.name for f in fields(ClockEstimates)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise DataError(f"unknown clock estimate field {unknown[0]!r}")
+        kw = dict(data)
+        if "warnings" in kw:
+            kw["warnings"] = tuple(kw["warnings"])
+        for k, v in list(kw.items()):
+            if v is None:  # JSON null for nan
+                kw[k] = math.nan
+        return ClockEstimates(**kw)
+
+
+# ------------------------------------------------------------------------------------------
+# latency by cross-correlation of displacements
+
+
+def command_knots(cmd: streams.CommandColumns) -> tuple[np.ndarray, np.ndarray]:
+    """The commanded path as piecewise-linear knots (times, positions (K, 2)): each jog segment
+    runs from the previous target to its own, ending at its due time and lasting length / feed
+    (or until the previous segment's due time if that is later: the machine never runs ahead)."""
+    n = len(cmd)
+    if n == 0:
+        return np.zeros(0), np.zeros((0, 2))
+    if n == 1:
+        return cmd.t_due_s.copy(), cmd.pos_mm.copy()
+    d = np.diff(cmd.pos_mm, axis=0)
+    length = np.linalg.norm(d, axis=1)
+    feed = cmd.feed_mm_min[1:] / 60.0
+    gap = np.diff(cmd.t_due_s)
+    dur = np.minimum(np.where(feed > 0, length / np.maximum(feed, 1e-12), gap), gap)
+    start = cmd.t_due_s[1:] - dur
+    t = np.empty(2 * n - 1)
+    p = np.empty((2 * n - 1, 2))
+    t[0], p[0] = cmd.t_due_s[0], cmd.pos_mm[0]
+    t[1::2], p[1::2] = start, cmd.pos_mm[:-1]
+    t[2::2], p[2::2] = cmd.t_due_s[1:], cmd.pos_mm[1:]
+    keep = np.concatenate([[True], np.diff(t) > 1e-9])
+    return t[keep], p[keep]
+
+
+@dataclass(frozen=True)
+class LatencyFit:
+    latency_s: float
+    corr: float
+    lags_s: np.ndarray
+    corr_curve: np.ndarray
+    ok: bool
+    reason: str = ""
+
+
+def xcorr_latency(t_rec: np.ndarray, pos: np.ndarray, knots_t: np.ndarray, knots_p: np.ndarray,
+                  max_latency_s: float, step_s: float, baseline_s: float) -> LatencyFit:
+    """Latency of a position stream (arrival times `t_rec`, positions) against a reference path
+    (piecewise-linear knots), by normalised cross-correlation of the stream's mean velocity over
+    about `baseline_s` (the displacement between records that far apart, so that noise does not
+    swamp it) with the reference's mean velocity over the same interval shifted back by the trial
+    latency, with a parabolic sub-step peak fit."""
+    lags = np.arange(0.0, max_latency_s + step_s / 2, step_s)
+    empty = LatencyFit(math.nan, math.nan, lags, np.full(len(lags), np.nan), False)
+    if len(t_rec) < 10 or len(knots_t) < 2:
+        return LatencyFit(**{**empty.__dict__, "reason": "too few records"})
+    period = float(np.median(np.diff(t_rec)))
+    k = max(round(baseline_s / max(period, 1e-9)), 1)
+    if len(t_rec) <= k + 10:
+        return LatencyFit(**{**empty.__dict__, "reason": "too few records"})
+    a0, a1 = t_rec[:-k], t_rec[k:]
+    dz = pos[k:] - pos[:-k]
+    use = (a1 - a0 > 0) & (a1 - a0 <= 1.5 * k * period + 1e-9)
+    use &= (a0 - max_latency_s >= knots_t[0]) & (a1 <= knots_t[-1])
+    if use.sum() < 10:
+        return LatencyFit(**{**empty.__dict__, "reason": "records do not overlap the commands"})
+    a0, a1, dz = a0[use], a1[use], dz[use]
+    corr = np.empty(len(lags))
+    zz = float(np.sum(dz * dz))
+    for i, L in enumerate(lags):
+        dc = np.stack([np.interp(a1 - L, knots_t, knots_p[:, j])
+                       - np.interp(a0 - L, knots_t, knots_p[:, j]) for j in (0, 1)], axis=1)
+        cc = float(np.sum(dc * dc))
+        corr[i] = float(np.sum(dz * dc)) / math.sqrt(max(zz * cc, 1e-300))
+    k = int(np.argmax(corr))
+    peak = float(corr[k])
+    if k == 0 or k == len(lags) - 1:
+        return LatencyFit(float(lags[k]), peak, lags, corr, False,
+                          f"correlation peaks at the edge of [0, {max_latency_s}] s")
+    y0, y1, y2 = corr[k - 1], corr[k], corr[k + 1]
+    den = y0 - 2 * y1 + y2
+    frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+    return LatencyFit(float(lags[k] + frac * step_s), peak, lags, corr, True)
+
+
+# ------------------------------------------------------------------------------------------
+# device clock by quantile regression
+
+
+@dataclass(frozen=True)
+class ClockFit:
+    offset_s: float  # device minus host at ref_host_s
+    drift_ppm: float
+    ref_host_s: float
+    delay_median_s: float
+
+
+def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: float = 0.05,
+                     max_drift_ppm: float = 2000.0, min_delay_s: float = 0.0) -> ClockFit:
+    """Fit host = a + b * device as the `quantile` line of the receive times (see module doc)."""
+    from scipy.optimize import minimize_scalar
+
+    d = np.asarray(t_device_s, dtype=float)
+    r = np.asarray(t_host_s, dtype=float)
+    if len(d) < 10:
+        raise DataError(f"need at least 10 tactile frames to fit the device clock, got {len(d)}")
+    d_mean = float(d.mean())
+    r_mean = float(r.mean())
+    dc = d - d_mean
+    rc = r - r_mean
+    if float(dc.max() - dc.min()) <= 0:
+        raise DataError("tactile device time stamps are all equal")
+
+    def pinball(b: float) -> float:
+        e = rc - b * dc
+        a = float(np.quantile(e, quantile))
+        u = e - a
+        return float(np.sum(np.where(u >= 0, quantile * u, (quantile - 1) * u)))
+
+    m = 1e-6 * max_drift_ppm
+    lo, hi = 1.0 / (1.0 + m), 1.0 / (1.0 - m)
+    res = minimize_scalar(pinball, bounds=(lo, hi), method="bounded",
+                          options={"xatol": 1e-11, "maxiter": 500})
+    b = float(res.x)
+    if min(b - lo, hi - b) < 1e-9:
+        raise DataError(
+            f"tactile clock drift is beyond {max_drift_ppm:g} ppm: device stamps and receive "
+            "times do not fit one clock (wrong units, or a jump)"
+        )
+    e = rc - b * dc
+    a = float(np.quantile(e, quantile)) + min_delay_s
+    host_at_mean = r_mean + a  # host time of the sample stamped d_mean
+    drift = 1.0 / b - 1.0
+    delay_med = float(np.median(e - (a - min_delay_s)))
+    return ClockFit(offset_s=d_mean - host_at_mean, drift_ppm=1e6 * drift,
+                    ref_host_s=host_at_mean, delay_median_s=delay_med)
+
+
+# ------------------------------------------------------------------------------------------
+
+
+def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any] | None = None,
+                    tags: Iterable[Any] | None = None, tactile: Iterable[Any] | None = None,
+                    config: AlignConfig | None = None) -> ClockEstimates:
+    """Estimate the camera latency, the status lag and the BioTac clock of one run.
+
+    Any stream may be empty or None; what cannot be estimated gets the nominal value from
+    `config` (latencies) or stays nan (tactile clock), with the reason in `warnings`."""
+    cfg = config or AlignConfig()
+    cmd = commands if isinstance(commands, streams.CommandColumns) \
+        else streams.command_columns(commands)
+    st = status if isinstance(status, streams.StatusColumns) else streams.status_columns(status)
+    tg = tags if isinstance(tags, streams.TagColumns) else streams.tag_columns(tags)
+    tac = tactile if isinstance(tactile, streams.TactileColumns) \
+        else streams.tactile_columns(tactile, cfg.clock_jump_s)
+    streams.check_overlap({"commands": cmd.t_due_s, "status": st.t_host_s, "tags": tg.t_host_s,
+                           "tactile": tac.t_host_s})
+    warnings: list[str] = []
+    kt, kp = command_knots(cmd)
+    travel = float(np.sum(np.linalg.norm(np.diff(kp, axis=0), axis=1))) if len(kp) > 1 else 0.0
+    have_ref = travel >= cfg.min_motion_mm
+    if len(cmd) and not have_ref:
+        warnings.append(f"commanded travel {travel:.1f} mm is below min_motion_mm: "
+                        "latencies not estimated")
+
+    # status lag against the commands
+    st_lag, st_src, st_corr = cfg.status_lag_s, "nominal", math.nan
+    if len(st) and have_ref:
+        fit = xcorr_latency(st.t_host_s, st.pos_mm, kt, kp, cfg.max_latency_s, cfg.latency_step_s,
+                            cfg.xcorr_baseline_s)
+        st_corr = fit.corr
+        if fit.ok and fit.corr >= cfg.min_correlation:
+            st_lag, st_src = fit.latency_s, "xcorr"
+        else:
+            warnings.append(f"status lag not estimated ({fit.reason or 'weak correlation'}, "
+                            f"peak {fit.corr:.2f}): nominal {cfg.status_lag_s} s used")
+    elif not len(st):
+        st_src = "none" if not len(st) else st_src
+
+    # camera latency against the commands, or against the status reports
+    cam_lat, cam_src, cam_corr = cfg.camera_latency_s, "nominal", math.nan
+    if len(tg):
+        ref_t, ref_p = (kt, kp) if have_ref else (np.zeros(0), np.zeros((0, 2)))
+        if not have_ref and len(st) > 10:
+            ref_t, ref_p = st.t_host_s - st_lag, st.pos_mm
+            travel_st = float(np.sum(np.linalg.norm(np.diff(ref_p, axis=0), axis=1)))
+            if travel_st < cfg.min_motion_mm:
+                ref_t, ref_p = np.zeros(0), np.zeros((0, 2))
+        if len(ref_t) >= 2:
+            fit = xcorr_latency(tg.t_host_s, tg.pos_mm, ref_t, ref_p, cfg.max_latency_s,
+                                cfg.latency_step_s, cfg.xcorr_baseline_s)
+            cam_corr = fit.corr
+            if fit.ok and fit.corr >= cfg.min_correlation:
+                cam_lat, cam_src = fit.latency_s, "xcorr"
+            else:
+                warnings.append(f"camera latency not estimated ({fit.reason or 'weak correlation'}"
+                                f", peak {fit.corr:.2f}): nominal {cfg.camera_latency_s} s used")
+        else:
+            warnings.append("camera latency not estimated (no moving reference): nominal "
+                            f"{cfg.camera_latency_s} s used")
+    else:
+        cam_src = "none"
+
+    # BioTac clock
+    kw: dict[str, Any] = {}
+    if len(tac) >= 10:
+        cf = fit_device_clock(tac.t_device_s, tac.t_host_s, cfg.tactile_quantile,
+                              cfg.max_drift_ppm, cfg.tactile_min_delay_s)
+        kw = dict(tactile_offset_s=cf.offset_s, tactile_drift_ppm=cf.drift_ppm,
+                  tactile_ref_host_s=cf.ref_host_s, tactile_source="fit",
+                  tactile_delay_median_s=cf.delay_median_s, tactile_frames=len(tac))
+    elif len(tac):
+        warnings.append(f"only {len(tac)} tactile frames: BioTac clock not estimated")
+
+    return ClockEstimates(
+        camera_latency_s=cam_lat, camera_latency_source=cam_src, camera_latency_corr=cam_corr,
+        status_lag_s=st_lag if len(st) else cfg.status_lag_s,
+        status_lag_source=st_src if len(st) else "none", status_lag_corr=st_corr,
+        warnings=tuple(warnings), **kw,
+    )
