@@ -383,19 +383,22 @@ class VirtualRig:
         self.world.close()
 
     # -- the real-time loop ---------------------------------------------------------------------
-    def serve_forever(self, install_signals: bool = True, max_backlog_s: float = 0.25) -> None:
-        """Run in real time until `stop()`, SIGINT or SIGTERM."""
+    def serve_forever(self, install_signals: bool = True, max_backlog_s: float = 0.25, rtf_window_s: float = 5.0) -> None:
+        """Run in real time until `stop()`, SIGINT or SIGTERM. The real-time factor is measured
+        (and a shortfall warned about) over windows of `rtf_window_s` wall seconds. A stop
+        requested before the call ends it at once; each request ends one run."""
         old: dict[signal.Signals, Any] = {}
         if install_signals:
             for signum in (signal.SIGINT, signal.SIGTERM):
                 old[signum] = signal.signal(signum, lambda *_: self.stop())
         try:
-            self._loop(max_backlog_s)
+            self._loop(max_backlog_s, rtf_window_s)
         finally:
+            self._stop = False
             for signum, handler in old.items():
                 signal.signal(signum, handler)
 
-    def _loop(self, max_backlog_s: float) -> None:
+    def _loop(self, max_backlog_s: float, window_s: float) -> None:
         cfg = self.config
         dt = self.world.dt_s
         wall0 = time.monotonic()
@@ -418,14 +421,14 @@ class VirtualRig:
             self._physics_wall += spent
             self._physics_sim += n * dt
             self._io_out()
-            if t_wall - win_wall >= 5.0:
+            if t_wall - win_wall >= window_s:
                 self.rtf = (self.world.time_s - win_sim) / (t_wall - win_wall)
                 self.physics_rtf = self._physics_sim / self._physics_wall if self._physics_wall > 0 else math.inf
                 self._physics_wall = self._physics_sim = 0.0
                 win_wall, win_sim = t_wall, self.world.time_s
                 if self.rtf < 0.97 and t_wall - self._last_warning >= 5.0:
                     self._last_warning = t_wall
-                    log.warning("physics cannot keep up with the wall clock: real-time factor %.2f (simulated s per wall s) over the last 5 s; simulated time runs slow", self.rtf)
+                    log.warning("physics cannot keep up with the wall clock: real-time factor %.2f (simulated s per wall s) over the last %.1f s; simulated time runs slow", self.rtf, window_s)
             remaining = cfg.chunk_s - (time.monotonic() - t_wall)
             caught_up = (sim0 + (time.monotonic() - wall0)) - self.world.time_s < dt
             if remaining > 0 and caught_up:
@@ -637,9 +640,12 @@ class VirtualRig:
 def run(config: ServeConfig, on_ready: Callable[[dict[str, str]], None], on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
     """Build the virtual rig, report its endpoints, serve until stopped, clean up."""
     rig = VirtualRig(config, on_event=on_event)
+    old = {signum: signal.signal(signum, lambda *_: rig.stop()) for signum in (signal.SIGINT, signal.SIGTERM)}
     try:
-        on_ready(rig.endpoints())
-        rig.serve_forever()
+        on_ready(rig.endpoints())  # a signal from here on ends the run cleanly
+        rig.serve_forever(install_signals=False)
     finally:
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
         rig.close()
 

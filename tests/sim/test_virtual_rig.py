@@ -160,6 +160,33 @@ def test_fault_specs() -> None:
             parse_fault(bad)
 
 
+def test_real_time_lock_and_slow_physics_warning(caplog) -> None:
+    import logging
+    import threading
+
+    from sim.serve import ServeConfig, VirtualRig
+
+    rig = VirtualRig(ServeConfig(scene="acrylic_shapes", camera=False, control_port=-1))
+    try:
+        threading.Timer(1.3, rig.stop).start()
+        rig.serve_forever(install_signals=False, rtf_window_s=0.5)
+        assert rig.rtf == pytest.approx(1.0, abs=0.06)  # simulated time follows the wall clock
+        step = rig.world.step
+
+        def slow_step(x: float, y: float) -> None:  # physics at under half real time
+            time.sleep(0.0025)
+            step(x, y)
+
+        rig.world.step = slow_step  # type: ignore[method-assign]
+        threading.Timer(1.3, rig.stop).start()
+        with caplog.at_level(logging.WARNING, logger="sim.serve"):
+            rig.serve_forever(install_signals=False, rtf_window_s=0.5)
+        assert rig.rtf < 0.5
+        assert "physics cannot keep up" in caplog.text and "real-time factor" in caplog.text
+    finally:
+        rig.close()
+
+
 # ------------------------------------------------------------------------------------------------
 # the running virtual rig
 
