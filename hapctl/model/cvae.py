@@ -3,9 +3,9 @@
     encoder:  [x (57), f(c)] -> 300 -> 240 -> 192 -> 154 -> (mu, logvar) of q(z | x, c), z in R^6
     decoder:  [z (6),  f(c)] -> 154 -> 192 -> 240 -> 300 -> mean (57, sigmoid), logvar (1)
 
-Every hidden layer is Linear -> leaky ReLU -> dropout (training only; `dropout_mask`). `c` is the sensor position in mm; `f`
-scales it over the configured workspace (`plain`) or maps it to random Fourier features
-(`fourier`). The decoder's output distribution is N(mean, sigma^2 I) with one scalar
+Every hidden layer is Linear -> leaky ReLU -> dropout (training only; `dropout_masks`). `c` is the
+sensor position in mm; `f` scales it over the configured workspace (`plain`) or maps it to random
+Fourier features (`fourier`). The decoder's output distribution is N(mean, sigma^2 I) with one scalar
 `logvar = log sigma^2` per input, softly bounded to [logvar_min, logvar_max].
 
 Loss per sample (averaged over the batch), consistent with the reparameterisation
@@ -47,24 +47,31 @@ def keep_probability(p: float) -> float:
     return round((1.0 - p) * _U16) / _U16
 
 
-def dropout_mask(shape: tuple[int, int], p: float, generator: torch.Generator | None) -> torch.Tensor:
-    """A float mask of 0 and 1/keep, keep with probability `keep_probability(p)`.
+def dropout_masks(shapes: list[tuple[int, int]], p: float, generator: torch.Generator | None
+                  ) -> list[torch.Tensor]:
+    """Float masks of 0 and 1/keep for the given (rows, cols) shapes, keep with probability
+    `keep_probability(p)`, all drawn at once.
 
-    Drawn as 16-bit uniform integers, four per 64-bit draw of `generator`: several times
-    cheaper than `bernoulli_` on the CPU, which dominated the cost of a training step."""
-    n = shape[0] * shape[1]
+    Drawn as 16-bit uniform integers, four per 64-bit draw of `generator`, in one buffer for all
+    layers: several times cheaper than `bernoulli_` per layer on the CPU, which dominated the
+    cost of a training step."""
+    sizes = [r * c for r, c in shapes]
+    n = sum(sizes)
     words = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, generator=generator)
-    u = words.view(torch.int16)[:n].reshape(shape).to(torch.float32)  # integers, uniform on [-2^15, 2^15)
+    u = words.view(torch.int16)[:n].to(torch.float32)  # integers, uniform on [-2^15, 2^15)
     keep_n = round((1.0 - p) * _U16)
     # 1 where u < keep_n - 2^15 (keep_n of the 2^16 values), else 0: float arithmetic on integer
     # values, because comparisons and bool tensors are slow on the CPU.
-    return (float(keep_n - _U16 // 2) - u).clamp_(0.0, 1.0).mul_(_U16 / keep_n)
+    mask = (float(keep_n - _U16 // 2) - u).clamp_(0.0, 1.0).mul_(_U16 / keep_n)
+    return [m.view(shape) for m, shape in zip(torch.split(mask, sizes), shapes, strict=True)]
 
 
-def _dropout(h: torch.Tensor, p: float, training: bool, generator: torch.Generator | None) -> torch.Tensor:
-    if not training or p == 0.0:
-        return h
-    return h * dropout_mask((h.shape[0], h.shape[1]), p, generator)
+def dropout_mask(shape: tuple[int, int], p: float, generator: torch.Generator | None) -> torch.Tensor:
+    """One mask of `dropout_masks`."""
+    return dropout_masks([shape], p, generator)[0]
+
+
+Masks = list[torch.Tensor] | None
 
 
 class CVAE(nn.Module):
@@ -122,30 +129,39 @@ class CVAE(nn.Module):
         phase = u @ self.omega
         return torch.cat((torch.cos(phase), torch.sin(phase)), dim=1)
 
+    def _masks(self, rows: int, widths: tuple[int, ...], generator: torch.Generator | None) -> Masks:
+        if not self.training or self.config.dropout == 0.0:
+            return None
+        return dropout_masks([(rows, w) for w in widths], self.config.dropout, generator)
+
     def encode(self, x: torch.Tensor, c_mm: torch.Tensor, generator: torch.Generator | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """q(z | x, c): (mu, logvar_z), each (N, latent_dim)."""
-        return self._encode(x, self.encode_condition(c_mm), generator)
+        masks = self._masks(x.shape[0], self.config.widths, generator)
+        return self._encode(x, self.encode_condition(c_mm), masks)
 
-    def _encode(self, x: torch.Tensor, fc: torch.Tensor, generator: torch.Generator | None
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _encode(self, x: torch.Tensor, fc: torch.Tensor, masks: Masks) -> tuple[torch.Tensor, torch.Tensor]:
         h = torch.cat((x, fc), dim=1)
-        slope, p = self.config.leaky_slope, self.config.dropout
-        for layer in self.encoder:
-            h = _dropout(F.leaky_relu(layer(h), slope), p, self.training, generator)
+        slope = self.config.leaky_slope
+        for i, layer in enumerate(self.encoder):
+            h = F.leaky_relu(layer(h), slope)
+            if masks is not None:
+                h = h * masks[i]
         return self.enc_mu(h), self.enc_logvar(h)
 
     def decode(self, z: torch.Tensor, c_mm: torch.Tensor, generator: torch.Generator | None = None
                ) -> tuple[torch.Tensor, torch.Tensor]:
         """p(x | z, c): (mean (N, data_dim) in (0, 1), logvar (N, 1) = log sigma^2)."""
-        return self._decode(z, self.encode_condition(c_mm), generator)
+        masks = self._masks(z.shape[0], self.config.widths[::-1], generator)
+        return self._decode(z, self.encode_condition(c_mm), masks)
 
-    def _decode(self, z: torch.Tensor, fc: torch.Tensor, generator: torch.Generator | None
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _decode(self, z: torch.Tensor, fc: torch.Tensor, masks: Masks) -> tuple[torch.Tensor, torch.Tensor]:
         h = torch.cat((z, fc), dim=1)
-        slope, p = self.config.leaky_slope, self.config.dropout
-        for layer in self.decoder:
-            h = _dropout(F.leaky_relu(layer(h), slope), p, self.training, generator)
+        slope = self.config.leaky_slope
+        for i, layer in enumerate(self.decoder):
+            h = F.leaky_relu(layer(h), slope)
+            if masks is not None:
+                h = h * masks[i]
         mean = torch.sigmoid(self.dec_mean(h))
         logvar = soft_bound(self.dec_logvar(h), self.config.logvar_min, self.config.logvar_max)
         return mean, logvar
@@ -160,10 +176,12 @@ class CVAE(nn.Module):
     def forward(self, x: torch.Tensor, c_mm: torch.Tensor, generator: torch.Generator | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(mean, logvar, mu, logvar_z) for data `x` (N, data_dim) at positions `c_mm` (N, 2)."""
+        widths = self.config.widths
+        masks = self._masks(x.shape[0], widths + widths[::-1], generator)
         fc = self.encode_condition(c_mm)
-        mu, logvar_z = self._encode(x, fc, generator)
+        mu, logvar_z = self._encode(x, fc, masks[: len(widths)] if masks else None)
         z = self.reparameterize(mu, logvar_z, generator)
-        mean, logvar = self._decode(z, fc, generator)
+        mean, logvar = self._decode(z, fc, masks[len(widths):] if masks else None)
         return mean, logvar, mu, logvar_z
 
     def loss(self, x: torch.Tensor, c_mm: torch.Tensor, generator: torch.Generator | None = None
