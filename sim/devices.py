@@ -400,11 +400,15 @@ class SimPoseSource:
         self._index = 0
         self._wait: list[TagObservationRecord] = []
         self._ready: list[TagObservationRecord] = []
+        self._next_due = math.inf
+        self._next_exposure_end = self._mid(0) + self._exposure / 2.0
 
     def _mid(self, index: int) -> float:
         return self._t0 + self._exposure / 2.0 + index / self._hz
 
     def _after_step(self, now: float, history: _History) -> None:
+        if now + 1e-12 < self._next_exposure_end and now + 1e-12 < self._next_due:
+            return
         half = self._exposure / 2.0
         while self._mid(self._index) + half <= now + 1e-12:
             idx = self._index
@@ -420,15 +424,18 @@ class SimPoseSource:
                 TagObservationRecord(t_host, self._clock.read(t_mid), idx, tx + self._offset[0] + float(nx),
                                      ty + self._offset[1] + float(ny), self._tag_id, t_mid, tx, ty)
             )
+        self._next_exposure_end = self._mid(self._index) + half
         self._deliver(now)
 
     def _deliver(self, now: float) -> None:
         if not self._wait:
+            self._next_due = math.inf
             return
         due = [o for o in self._wait if o.t_host_s <= now + 1e-12]
         if due:
             self._wait = [o for o in self._wait if o.t_host_s > now + 1e-12]
             self._ready.extend(sorted(due, key=lambda o: o.t_host_s))
+        self._next_due = min((o.t_host_s for o in self._wait), default=math.inf)
 
     def drain(self) -> list[TagObservationRecord]:
         out, self._ready = self._ready, []

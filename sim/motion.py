@@ -92,6 +92,7 @@ class Block:
     kind: BlockKind
     tag: Any = None
     entry_sqr_mm2_s2: float = 0.0
+    nominal_mm_s: float = 0.0  # with the overrides, set by the planner at each replan
 
 
 def _limit_by_axes(limits: tuple[float, float], unit: tuple[float, float]) -> float:
@@ -329,6 +330,8 @@ class Planner:
         if n == 0:
             return
         nominal = [self._nominal(b) for b in q]
+        for b, v in zip(q, nominal, strict=True):
+            b.nominal_mm_s = v
         # Backward pass: from a stop at the end of the queue.
         next_entry = 0.0
         for i in range(n - 1, 0, -1):
@@ -438,7 +441,7 @@ class Planner:
             self._pop_block()
             return dt
         v_exit_sqr = q[1].entry_sqr_mm2_s2 if len(q) > 1 else 0.0
-        v_nom = self._nominal(b)
+        v_nom = b.nominal_mm_s
         lim_sqr = v_exit_sqr + 2.0 * a * rest  # the deceleration curve at this point
         tol = 1e-9 * max(1.0, v_nom * v_nom)
         if v * v >= lim_sqr - tol:
