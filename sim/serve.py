@@ -73,6 +73,7 @@ from sim.grbl import GrblConfig, GrblEmulator
 log = logging.getLogger("sim.serve")
 
 DEVICES = ("gantry", "biotac", "camera")
+USB_BUFFER_BYTES = 256  # what the gantry's USB-serial converter buffers before it stalls the host
 PROB_KINDS = {"gantry": ("drop_reply", "garbage"), "biotac": ("crc", "garbage", "drop"), "camera": ("drop",)}
 TIMED_KINDS = {"gantry": ("alarm", "disconnect"), "biotac": ("disconnect",), "camera": ("disconnect",)}
 
@@ -432,7 +433,8 @@ class VirtualRig:
             remaining = cfg.chunk_s - (time.monotonic() - t_wall)
             caught_up = (sim0 + (time.monotonic() - wall0)) - self.world.time_s < dt
             if remaining > 0 and caught_up:
-                fds: list[Any] = [fd for fd in (self.gantry_port.wait_fd(),) if fd is not None]
+                gantry_fd = self.gantry_port.wait_fd() if len(self._rx_fifo) < USB_BUFFER_BYTES else None
+                fds: list[Any] = [] if gantry_fd is None else [gantry_fd]
                 fds.append(self.camera.fileno())
                 if self._control is not None:
                     fds.append(self._control)
@@ -495,7 +497,9 @@ class VirtualRig:
             self._rx_fifo.clear()
         if closed:
             self._rx_fifo.clear()
-        data = port.read()
+        # The USB-serial converter holds a few hundred bytes; beyond that the host's writes block
+        # (USB flow control) instead of piling up here.
+        data = port.read() if len(self._rx_fifo) < USB_BUFFER_BYTES else b""
         if self._boot_until is not None:
             if t >= self._boot_until:
                 self._boot_until = None

@@ -386,6 +386,22 @@ def test_soft_limits_refuse_out_of_range_jogs(vrig: VirtualRigClient, jog: str) 
     assert (s["state"], s["x"], s["y"]) == ("Idle", 72.5, 72.5)
 
 
+def test_receive_buffer_overrun_over_the_pty(vrig: VirtualRigClient) -> None:
+    vrig.reset()
+    lost0 = vrig.control("status")["gantry"]["rx_lost_bytes"]
+    for i in range(16):  # fills the 15 planner blocks: the controller stops reading
+        vrig.gantry.write(f"G1X{73 + i}F30\n".encode())
+    vrig.read_lines(0.3)
+    assert vrig.status()["bf"] == 0
+    vrig.gantry.write(b"G1X90Y72.5F30\n" * 20)  # 280 bytes into 128 free
+    time.sleep(0.3)  # 115200 baud: ~25 ms on the wire
+    s = vrig.status()
+    assert s["rx"] == 0  # '?' is real-time: answered with the buffer full
+    lost = vrig.control("status")["gantry"]["rx_lost_bytes"] - lost0
+    assert lost == 280 - 128
+    vrig.reset()
+
+
 def test_bridge_frames_decode_with_crc(vrig: VirtualRigClient) -> None:
     with serial.Serial(vrig.info["biotac"], 115200, timeout=0.1) as port:
         t_end = time.monotonic() + 1.0
