@@ -492,3 +492,38 @@ def test_context_manager_stops_on_exception() -> None:
         assert len(fake.jog_lines()) == n
     finally:
         fake.close()
+
+
+def grbl_junction_speed(u1: np.ndarray, u2: np.ndarray, accel: float, deviation: float) -> float:
+    """GRBL 1.1's junction speed limit between unit vectors u1 -> u2 (planner.c)."""
+    cos_theta = -float(np.dot(u1, u2))
+    if cos_theta <= -0.999999:
+        return math.inf  # straight on
+    sin_half = math.sqrt(0.5 * (1.0 - cos_theta))
+    return math.sqrt(accel * deviation * sin_half / (1.0 - sin_half))
+
+
+def test_smoothed_segments_keep_grbl_junctions_above_the_planned_speed() -> None:
+    # a circle of 50 mm radius at 80 mm/s: normal acceleration 128 mm/s^2
+    R, v = 50.0, 80.0
+    T = 2 * math.pi * R / v
+    t = np.linspace(0, T, 60)  # coarse knots (~0.1 s), as a planner writes them
+    x = 72.5 + R * np.cos(v * t / R)
+    y = 72.5 + R * np.sin(v * t / R)
+    plain = plan_segments(t, x, y, 0.05)
+    smooth = plan_segments(t, x, y, 0.05, smooth=True, junction_accel_mm_s2=500.0,
+                           junction_deviation_mm=0.01, workspace_mm=(0, 0, 145, 145))
+
+    def junction_ratio(segs):
+        pts = np.array([[x[0], y[0]]] + [[s[2], s[3]] for s in segs])
+        d = np.diff(pts, axis=0)
+        u = d / np.linalg.norm(d, axis=1, keepdims=True)
+        return min(grbl_junction_speed(u[i], u[i + 1], 500.0, 0.01) for i in range(len(u) - 1)) / v
+
+    assert junction_ratio(smooth) >= 1.4  # GRBL may keep the planned speed at every corner
+    assert junction_ratio(plain) < 1.0  # corners at the knots force it to slow down
+    ends = np.array([[s[2], s[3]] for s in smooth])
+    assert np.allclose(np.hypot(ends[:, 0] - 72.5, ends[:, 1] - 72.5), R, atol=0.05)
+    assert all(0.015 - 1e-9 <= s[1] - s[0] <= 0.05 + 1e-9 for s in smooth[:-1])
+    feeds = np.array([s[4] for s in smooth]) / 60
+    assert np.allclose(feeds, v, rtol=0.01)
