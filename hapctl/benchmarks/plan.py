@@ -1,0 +1,139 @@
+"""The planning benchmark: the standard problem on the yardstick's targets, with the planner's
+defaults, against the reference solves and the random-walk / raster baselines of equal length.
+
+The standard problem (../shared/bench/README.md): the 145 mm token, start at rest at
+(72.5, 72.5) mm, T = 30 s, 300 knots, 120 mm/s and 500 mm/s^2 per axis. Figures come from
+`opt.metrics.evaluate` (the project's own metric code, computed the way the yardstick does).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hapctl.errors import ConfigError
+
+# Best reference figures per target (../shared/bench/README.md and issue 3), erg x 1e-6.
+REFERENCE = {
+    "blobs": {"kl_sigma5": 0.028, "erg_K20": 0.103e-6},
+    "ring": {"kl_sigma5": 0.200, "erg_K20": 0.034e-6},
+    "edges": {"kl_sigma5": 0.220, "erg_K20": 0.072e-6},
+}
+KL_FACTOR = 1.1
+ERG_FACTOR = 1.5
+SOLVE_BUDGET_S = 1.0
+BUILD_BUDGET_S = 10.0
+LIMIT_TOL = 0.01
+
+
+def default_targets_dir() -> Path:
+    """../shared/bench beside the project checkout (where the yardstick lives)."""
+    return Path(__file__).resolve().parents[2].parent / "shared" / "bench"
+
+
+def load_targets(directory: Path) -> dict[str, np.ndarray]:
+    """The `target_*.npy` grids of `directory`, by name."""
+    if not directory.is_dir():
+        raise ConfigError(f"--targets: no such directory {directory} (the yardstick's bench folder)")
+    out = {}
+    for p in sorted(directory.glob("target_*.npy")):
+        out[p.stem.removeprefix("target_")] = np.load(p)
+    if not out:
+        raise ConfigError(f"--targets: no target_*.npy files in {directory}")
+    return out
+
+
+def _figures(fig: dict[str, Any]) -> dict[str, Any]:
+    keys = ("erg_K10", "erg_K20", "kl_sigma5", "path_mm", "duration_s", "max_axis_speed",
+            "max_axis_acc", "out_of_bounds")
+    return {k: fig[k] for k in keys}
+
+
+def run_plan_benchmark(
+    targets_dir: Path | None = None,
+    repeats: int = 3,
+    seed: int = 0,
+    out_dir: Path | None = None,
+    names: list[str] | None = None,
+) -> dict[str, Any]:
+    """Plan the standard problem on every target, `repeats` times each (median solve time)."""
+    from opt.baselines import random_walk, raster
+    from opt.grid import TargetGrid
+    from opt.limits import Limits
+    from opt.metrics import evaluate
+    from opt.planner import Planner, PlannerConfig
+
+    grids = load_targets(targets_dir or default_targets_dir())
+    if names:
+        missing = sorted(set(names) - set(grids))
+        if missing:
+            raise ConfigError(f"--target: unknown target(s) {', '.join(missing)} (have {', '.join(grids)})")
+        grids = {k: grids[k] for k in names}
+    limits = Limits(120.0, 500.0, (0.0, 0.0, 145.0, 145.0))
+    config = PlannerConfig()
+    start = (72.5, 72.5)
+    t0 = time.perf_counter()
+    planner = Planner(limits, config)
+    build_s = time.perf_counter() - t0
+    results: dict[str, Any] = {}
+    all_ok = build_s <= BUILD_BUDGET_S
+    for name, values in grids.items():
+        target = TargetGrid(np.asarray(values, float), limits.workspace)
+        runs = [planner.solve(target, start) for _ in range(max(1, repeats))]
+        res = runs[-1]
+        fig = _figures(evaluate(target, res.t, res.x, res.y, limits.workspace))
+        path_mm = fig["path_mm"]
+        rng = np.random.default_rng(seed)
+        rw = random_walk(path_mm, limits, start, rng, dt=config.horizon_s / config.knots)
+        ra = raster(path_mm, limits, start, dt=config.horizon_s / config.knots)
+        rw_fig = _figures(evaluate(target, rw.t, rw.x, rw.y, limits.workspace))
+        ra_fig = _figures(evaluate(target, ra.t, ra.x, ra.y, limits.workspace))
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            res.trajectory.write_csv(out_dir / f"plan_{name}.csv")
+            rw.write_csv(out_dir / f"random_{name}.csv")
+            ra.write_csv(out_dir / f"raster_{name}.csv")
+        solve_s = statistics.median(r.solve_s for r in runs)
+        solve_cpu_s = statistics.median(r.solve_cpu_s for r in runs)
+        checks = {
+            "solve": solve_s <= SOLVE_BUDGET_S,
+            "limits": fig["max_axis_speed"] <= limits.vmax_mm_s * (1 + LIMIT_TOL)
+            and fig["max_axis_acc"] <= limits.amax_mm_s2 * (1 + LIMIT_TOL)
+            and fig["out_of_bounds"] == 0,
+            "beats_random": fig["kl_sigma5"] < rw_fig["kl_sigma5"] and fig["erg_K20"] < rw_fig["erg_K20"],
+            "beats_raster": fig["kl_sigma5"] < ra_fig["kl_sigma5"] and fig["erg_K20"] < ra_fig["erg_K20"],
+        }
+        ref = REFERENCE.get(name)
+        if ref is not None:
+            checks["kl_vs_reference"] = fig["kl_sigma5"] <= KL_FACTOR * ref["kl_sigma5"]
+            checks["erg_vs_reference"] = fig["erg_K20"] <= ERG_FACTOR * ref["erg_K20"]
+        all_ok = all_ok and all(checks.values())
+        results[name] = {
+            "solve_s": solve_s,
+            "solve_s_all": [r.solve_s for r in runs],
+            "solve_cpu_s": solve_cpu_s,
+            "iterations": res.iterations,
+            "status": res.status,
+            "converged": res.converged,
+            **fig,
+            "reference": ref,
+            "random_walk": rw_fig,
+            "raster": ra_fig,
+            "checks": checks,
+        }
+    return {
+        "problem": {"workspace_mm": list(limits.workspace), "start_mm": list(start),
+                    "horizon_s": config.horizon_s, "knots": config.knots,
+                    "vmax_mm_s": limits.vmax_mm_s, "amax_mm_s2": limits.amax_mm_s2},
+        "planner": {k: getattr(config, k) for k in ("metric", "control_intervals", "kl_sigma_mm",
+                                                      "kl_grid", "fourier_terms", "fourier_weight",
+                                                      "points_per_interval", "max_iter")},
+        "build_s": build_s,
+        "repeats": repeats,
+        "targets": results,
+        "all_targets_met": all_ok,
+    }

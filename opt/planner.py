@@ -1,0 +1,622 @@
+"""The ergodic trajectory planner: direct transcription in CasADi, solved by IPOPT.
+
+Model: a double integrator per axis with piecewise-constant acceleration on ``control_intervals``
+intervals (exact discretisation), optionally jerk-limited; hard bounds on position (the
+workspace, at every output sample), per-axis speed and acceleration; the start state fixed, the
+end state optionally at rest. Everything is scaled to O(1): positions by the workspace, speeds by
+vmax, accelerations by amax.
+
+Objective (measured choices in docs/planning.md): the sample-based KL measure with a Gaussian
+kernel of the sensor's footprint scale on a grid of samples weighted by the target, plus a
+Fourier ergodic term (K terms per axis) that keeps the coarse balance; both are evaluated in
+numpy as separable matrix products with analytic gradients (`opt.objective`), IPOPT uses a
+limited-memory Hessian and a fixed iteration budget, starting from a speed-modulated lawnmower
+through the target's mass (or from a previous plan).
+
+Build once (`Planner(limits, config)`), solve many times: the target, the start state (position
+and velocity), the statistics of the path already run (`Coverage`) and a warm start are
+arguments of `solve`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from opt.errors import InfeasibleError, LimitsError
+from opt.grid import TargetGrid
+from opt.limits import Limits
+from opt.metrics import evaluate
+from opt.objective import Objective, ObjectiveParams
+from opt.trajectory import Trajectory
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Settings of the planner (the defaults are the benchmark's one configuration).
+
+    horizon_s: duration of a plan (s).
+    knots: output samples of the plan (the trajectory is sampled every horizon_s / knots s).
+    control_intervals: intervals of constant acceleration (decision variables); must divide
+        `knots`. Position bounds hold at every output sample.
+    metric: "kl" (the KL measure plus `fourier_weight` times the Fourier metric) or
+        "fourier" (the Fourier metric alone).
+    kl_sigma_mm: standard deviation of the KL kernel (mm); its variance is kl_sigma_mm^2.
+    kl_grid: KL samples per axis (a grid of cell centres over the workspace, weighted by the
+        target's mass in each cell).
+    fourier_terms: K, Fourier basis terms per axis.
+    fourier_weight: weight of the Fourier metric (computed on the unit square) against the KL
+        measure; 0 for the KL measure alone.
+    points_per_interval: path points per control interval at which the measures are taken.
+    max_iter: IPOPT iteration budget of a solve.
+    obj_change_tol: stop early (converged) when the objective changes by less than this
+        (relative) over `acceptable_iter` iterations.
+    acceptable_iter: see obj_change_tol.
+    lbfgs_memory: pairs kept by IPOPT's limited-memory Hessian.
+    max_wall_s: hard wall-clock cap of one solve (s).
+    end_at_rest: require zero velocity at the end of the plan.
+    init_lanes: lanes of the initial lawnmower guess; 0 chooses from the reachable path length.
+    """
+
+    horizon_s: float = 30.0
+    knots: int = 300
+    control_intervals: int = 150
+    metric: Literal["kl", "fourier"] = "kl"
+    kl_sigma_mm: float = 5.0
+    kl_grid: int = 25
+    fourier_terms: int = 20
+    fourier_weight: float = 25.0
+    points_per_interval: int = 4
+    max_iter: int = 70
+    obj_change_tol: float = 1e-4
+    acceptable_iter: int = 8
+    lbfgs_memory: int = 6
+    max_wall_s: float = 30.0
+    end_at_rest: bool = False
+    init_lanes: int = 0
+
+    def __post_init__(self) -> None:
+        def pos(name: str, integer: bool = False) -> None:
+            v = getattr(self, name)
+            ok = isinstance(v, int) if integer else isinstance(v, int | float)
+            if isinstance(v, bool) or not ok or not math.isfinite(v) or v <= 0:
+                kind = "a positive integer" if integer else "a positive number"
+                raise LimitsError(f"{name}: must be {kind}, got {v!r}")
+
+        for name in ("horizon_s", "kl_sigma_mm", "max_wall_s"):
+            pos(name)
+        for name in ("knots", "control_intervals", "kl_grid", "fourier_terms",
+                     "points_per_interval", "max_iter", "acceptable_iter", "lbfgs_memory"):
+            pos(name, integer=True)
+        if self.knots % self.control_intervals:
+            raise LimitsError(
+                f"knots ({self.knots}) must be a multiple of control_intervals ({self.control_intervals})"
+            )
+        if self.metric not in ("kl", "fourier"):
+            raise LimitsError(f"metric: must be 'kl' or 'fourier', got {self.metric!r}")
+        if not (math.isfinite(self.fourier_weight) and self.fourier_weight >= 0):
+            raise LimitsError(f"fourier_weight: must be >= 0, got {self.fourier_weight!r}")
+        if self.init_lanes < 0:
+            raise LimitsError(f"init_lanes: must be >= 0, got {self.init_lanes!r}")
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """Statistics of a path already run, on one planner's grids: its duration and time-averaged
+    kernel values (KL grid) and Fourier coefficients. Coverages add up (time-weighted)."""
+
+    duration_s: float
+    Q: np.ndarray
+    C: np.ndarray
+
+    def __add__(self, other: Coverage) -> Coverage:
+        if self.Q.shape != other.Q.shape or self.C.shape != other.C.shape:
+            raise ValueError("coverages come from planners with different grids")
+        total = self.duration_s + other.duration_s
+        if total <= 0:
+            return self
+        a, b = self.duration_s / total, other.duration_s / total
+        return Coverage(total, a * self.Q + b * other.Q, a * self.C + b * other.C)
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """One solve: status, the trajectory, metric values and solver statistics.
+
+    status: IPOPT's return status ('fallback: ...' when no feasible iterate was usable).
+    converged: IPOPT reported success or stopped on the objective-change criterion.
+    trajectory: the plan sampled at the knots (t from 0, x, y, vx, vy, ax, ay).
+    kl, erg: the planner's own measures of the plan with its history (normalised units).
+    objective: the objective value.
+    solve_s: wall-clock time of the solve (s); solve_cpu_s: process CPU time of it.
+    iterations: IPOPT iterations.
+    coverage: this plan's statistics (add it to the history for the next plan).
+    """
+
+    status: str
+    converged: bool
+    trajectory: Trajectory
+    kl: float
+    erg: float
+    objective: float
+    solve_s: float
+    solve_cpu_s: float
+    iterations: int
+    coverage: Coverage
+    z: np.ndarray = field(repr=False)
+    lam_x: np.ndarray | None = field(default=None, repr=False)
+    lam_g: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.trajectory.t
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.trajectory.x
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.trajectory.y
+
+    @property
+    def vx(self) -> np.ndarray:
+        return self.trajectory.vx
+
+    @property
+    def vy(self) -> np.ndarray:
+        return self.trajectory.vy
+
+    @property
+    def ax(self) -> np.ndarray:
+        return self.trajectory.ax
+
+    @property
+    def ay(self) -> np.ndarray:
+        return self.trajectory.ay
+
+    def evaluate(self, target: TargetGrid, workspace: Any = None) -> dict[str, Any]:
+        """The benchmark figures of the plan (see `opt.metrics.evaluate`)."""
+        tr = self.trajectory
+        return evaluate(target, tr.t, tr.x, tr.y, workspace)
+
+
+class Planner:
+    """An ergodic planner built once for a horizon, limits and workspace; `solve` many times."""
+
+    def __init__(self, limits: Limits | None = None, config: PlannerConfig | None = None) -> None:
+        import casadi
+
+        from opt._casadi import ObjectiveFunction
+
+        ca: Any = casadi
+
+        t_build = time.perf_counter()
+        self.limits = limits or Limits()
+        self.config = cfg = config or PlannerConfig()
+        lim = self.limits
+        x0, y0, x1, y1 = lim.workspace
+        self.W, self.H = x1 - x0, y1 - y0
+        N = self.N = cfg.control_intervals
+        self.dt = cfg.horizon_s / N
+        self.r = cfg.knots // N
+        dt = self.dt
+        Wv = np.array([self.W, self.H])
+        cv = lim.vmax_mm_s * dt / Wv  # position change per unit (normalised) velocity
+        ca2 = lim.amax_mm_s2 * dt * dt / (2 * Wv)
+        cvv = lim.amax_mm_s2 * dt / lim.vmax_mm_s
+        self._cv, self._ca2, self._cvv = cv, ca2, cvv
+        if cfg.horizon_s * lim.vmax_mm_s < 1e-9:
+            raise LimitsError("horizon too short")
+
+        X = ca.MX.sym("X", 2, N + 1)
+        V = ca.MX.sym("V", 2, N + 1)
+        A = ca.MX.sym("A", 2, N)
+        self._nz = 2 * (N + 1) * 2 + 2 * N
+        cvd, ca2d = ca.DM(cv), ca.DM(ca2)
+        dyn_x = X[:, 1:] - X[:, :-1] - ca.repmat(cvd, 1, N) * V[:, :-1] - ca.repmat(ca2d, 1, N) * A
+        dyn_v = V[:, 1:] - V[:, :-1] - cvv * A
+        g = [ca.vec(dyn_x), ca.vec(dyn_v)]
+        lbg = [np.zeros(4 * N)]
+        ubg = [np.zeros(4 * N)]
+        # positions at the output samples inside each interval stay in the workspace
+        for j in range(1, self.r):
+            tau = j / self.r
+            Pj = X[:, :-1] + tau * ca.repmat(cvd, 1, N) * V[:, :-1] + tau * tau * ca.repmat(ca2d, 1, N) * A
+            g.append(ca.vec(Pj))
+            lbg.append(np.zeros(2 * N))
+            ubg.append(np.ones(2 * N))
+        if lim.jmax_mm_s3 is not None and N > 1:
+            jn = lim.jmax_mm_s3 * dt / lim.amax_mm_s2
+            g.append(ca.vec(A[:, 1:] - A[:, :-1]))
+            lbg.append(-jn * np.ones(2 * (N - 1)))
+            ubg.append(jn * np.ones(2 * (N - 1)))
+        self._lbg = np.concatenate(lbg)
+        self._ubg = np.concatenate(ubg)
+
+        # path points for the measures: knots, then sub-samples of every interval
+        P = cfg.points_per_interval
+        pts = [X]
+        for j in range(1, P):
+            tau = j / P
+            pts.append(X[:, :-1] + tau * ca.repmat(cvd, 1, N) * V[:, :-1] + tau * tau * ca.repmat(ca2d, 1, N) * A)
+        allpts = ca.horzcat(*pts)
+        self._M = int(allpts.shape[1])
+        w = np.ones(self._M)
+        w[0] = w[N] = 0.5
+        self._w = w / w.sum()
+        kl_on = cfg.metric == "kl"
+        self.objective = Objective(
+            n_grid=cfg.kl_grid,
+            K=cfg.fourier_terms,
+            sigma_x=cfg.kl_sigma_mm / self.W,
+            sigma_y=cfg.kl_sigma_mm / self.H,
+            weights=self._w,
+            kl_weight=1.0 if kl_on else 0.0,
+            fourier_weight=cfg.fourier_weight if kl_on else 1000.0,
+        )
+        self._fun = ObjectiveFunction("ergodic_objective", self.objective, 2 * self._M)
+        zsym = ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(A))
+        f = self._fun(ca.vertcat(allpts[0, :].T, allpts[1, :].T))
+        self._points_fn = ca.Function("points", [zsym], [allpts])
+        nlp = {"x": zsym, "f": f, "g": ca.vertcat(*g)}
+        self._recorder = _Recorder()
+        base = {
+            "hessian_approximation": "limited-memory",
+            "limited_memory_max_history": cfg.lbfgs_memory,
+            "max_iter": cfg.max_iter,
+            "tol": 1e-8,
+            "acceptable_tol": 1e10,
+            "acceptable_dual_inf_tol": 1e10,
+            "acceptable_compl_inf_tol": 1e-3,
+            "acceptable_constr_viol_tol": 1e-9,
+            "acceptable_obj_change_tol": cfg.obj_change_tol,
+            "acceptable_iter": cfg.acceptable_iter,
+            "max_wall_time": cfg.max_wall_s,
+            "fixed_variable_treatment": "make_parameter",
+            "print_level": 0,
+            "sb": "yes",
+        }
+        common = {"print_time": False, "iteration_callback": self._recorder.callback(ca, self)}
+        self._solver = ca.nlpsol("ergodic", "ipopt", nlp, {**common, "ipopt": base})
+        warm = {**base, "warm_start_init_point": "yes", "mu_init": 1e-4,
+                "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6}
+        self._solver_warm = ca.nlpsol("ergodic_warm", "ipopt", nlp, {**common, "ipopt": warm})
+        self.build_s = time.perf_counter() - t_build
+
+    # ------------------------------------------------------------------ helpers
+    def _to_norm(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x0, y0, _, _ = self.limits.workspace
+        return (np.asarray(x, float) - x0) / self.W, (np.asarray(y, float) - y0) / self.H
+
+    def target_params(self, target: TargetGrid) -> tuple[np.ndarray, np.ndarray]:
+        """The target's mass on the KL grid and its Fourier coefficients, both over the
+        workspace (the reachable part of the target; cells are resampled by overlap)."""
+        n = self.config.kl_grid
+        ws = self.limits.workspace
+        P = _resample(target, ws, n, n)
+        if not P.sum() > 0:
+            from opt.errors import TargetError
+
+            raise TargetError(f"target: no mass inside the workspace {ws}")
+        P = P / P.sum()
+        K = self.config.fourier_terms
+        nf = max(4 * K, 100)
+        F = _resample(target, ws, nf, nf)
+        F = F / F.sum()
+        c = (np.arange(nf) + 0.5) / nf
+        cos = np.cos(np.pi * np.arange(K)[:, None] * c[None, :])
+        phi_k = (cos @ F @ cos.T) / self.objective.hk
+        return P, phi_k
+
+    def coverage(self, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> Coverage:
+        """The statistics of a path run at times t through (x, y) mm (linearly interpolated at
+        the planner's point spacing)."""
+        t = np.ravel(np.asarray(t, float))
+        if t.size < 2 or t[-1] <= t[0]:
+            return self.empty_coverage()
+        step = self.dt / self.config.points_per_interval
+        m = max(2, math.ceil((t[-1] - t[0]) / step) + 1)
+        tu = np.linspace(t[0], t[-1], m)
+        px, py = self._to_norm(np.interp(tu, t, x), np.interp(tu, t, y))
+        w = np.ones(m)
+        w[0] = w[-1] = 0.5
+        w /= w.sum()
+        return Coverage(float(t[-1] - t[0]), self.objective.kernel_stats(px, py, w),
+                        self.objective.fourier_stats(px, py, w))
+
+    def empty_coverage(self) -> Coverage:
+        n, K = self.config.kl_grid, self.config.fourier_terms
+        return Coverage(0.0, np.zeros((n, n)), np.zeros((K, K)))
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        target: TargetGrid,
+        start: tuple[float, float],
+        start_velocity: tuple[float, float] = (0.0, 0.0),
+        history: Coverage | None = None,
+        warm: PlanResult | None = None,
+    ) -> PlanResult:
+        """Plan one horizon from `start` (mm) moving at `start_velocity` (mm/s), continuing the
+        coverage `history`, optionally warm-started from a previous plan of this planner."""
+        lim, cfg, N = self.limits, self.config, self.N
+        sx, sy = float(start[0]), float(start[1])
+        lim.check_start(sx, sy)
+        vx0, vy0 = float(start_velocity[0]), float(start_velocity[1])
+        lim.check_velocity(vx0, vy0)
+        self._check_can_stop(sx, sy, vx0, vy0)
+        P, phi_k = self.target_params(target)
+        hist = history if history is not None else self.empty_coverage()
+        if hist.Q.shape != (cfg.kl_grid, cfg.kl_grid) or hist.C.shape != (cfg.fourier_terms,) * 2:
+            raise ValueError("history: coverage from a planner with different grids")
+        rho = hist.duration_s / (hist.duration_s + cfg.horizon_s)
+        self.objective.params = ObjectiveParams(P, phi_k, hist.Q, hist.C, rho)
+        self.objective._key = None
+
+        nx0, ny0 = self._to_norm(np.array(sx), np.array(sy))
+        lbX = np.zeros((2, N + 1))
+        ubX = np.ones((2, N + 1))
+        lbX[:, 0] = ubX[:, 0] = np.clip([nx0, ny0], 0.0, 1.0)
+        lbV = -np.ones((2, N + 1))
+        ubV = np.ones((2, N + 1))
+        lbV[:, 0] = ubV[:, 0] = np.clip(np.array([vx0, vy0]) / lim.vmax_mm_s, -1.0, 1.0)
+        if cfg.end_at_rest:
+            lbV[:, -1] = ubV[:, -1] = 0.0
+        lbA = -np.ones((2, N))
+        ubA = np.ones((2, N))
+        lbx = np.concatenate([lbX.ravel("F"), lbV.ravel("F"), lbA.ravel("F")])
+        ubx = np.concatenate([ubX.ravel("F"), ubV.ravel("F"), ubA.ravel("F")])
+        self._bounds = (lbx, ubx)
+
+        args: dict[str, Any] = {"lbx": lbx, "ubx": ubx, "lbg": self._lbg, "ubg": self._ubg}
+        if warm is not None and warm.z.size == self._nz:
+            solver = self._solver_warm
+            args["x0"] = np.clip(warm.z, lbx, ubx)
+            if warm.lam_x is not None and warm.lam_g is not None:
+                args["lam_x0"] = warm.lam_x
+                args["lam_g0"] = warm.lam_g
+        else:
+            solver = self._solver
+            args["x0"] = np.clip(self.initial_guess(P, (float(nx0), float(ny0)), (vx0, vy0)), lbx, ubx)
+        self._recorder.reset(self)
+        w0, c0 = time.perf_counter(), time.process_time()
+        sol = solver(**args)
+        solve_s, solve_cpu_s = time.perf_counter() - w0, time.process_time() - c0
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        iters = int(stats.get("iter_count", 0))
+        z = np.asarray(sol["x"]).ravel()
+        lam_x: np.ndarray | None = np.asarray(sol["lam_x"]).ravel()
+        lam_g: np.ndarray | None = np.asarray(sol["lam_g"]).ravel()
+        converged = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        if not self._feasible(z):
+            best = self._recorder.best
+            if best is not None and self._feasible(best):
+                z, status, converged = best, f"{status} (best feasible iterate)", False
+            else:
+                z = self._brake_guess(float(nx0), float(ny0), vx0 / lim.vmax_mm_s, vy0 / lim.vmax_mm_s)
+                status, converged = f"fallback: {status}", False
+            lam_x = lam_g = None
+        traj = self._trajectory(z, sx, sy, vx0, vy0)
+        pts = np.asarray(self._points_fn(z))
+        kl, erg = self.objective.terms(np.concatenate([pts[0], pts[1]]))
+        objective = self.objective.value(np.concatenate([pts[0], pts[1]]))
+        cov = Coverage(cfg.horizon_s, self.objective.kernel_stats(pts[0], pts[1], self._w),
+                       self.objective.fourier_stats(pts[0], pts[1], self._w))
+        return PlanResult(status, converged, traj, kl, erg, objective, solve_s, solve_cpu_s, iters,
+                          cov, z, lam_x, lam_g)
+
+    # ------------------------------------------------------------------ internals
+    def _check_can_stop(self, x: float, y: float, vx: float, vy: float) -> None:
+        x0, y0, x1, y1 = self.limits.workspace
+        a = self.limits.amax_mm_s2
+        for p, v, lo, hi, axis in ((x, vx, x0, x1, "x"), (y, vy, y0, y1, "y")):
+            room = (hi - p) if v > 0 else (p - lo)
+            if v * v / (2 * a) > room + 1e-9:
+                raise InfeasibleError(
+                    f"start: moving at {v:g} mm/s in {axis}, the gantry cannot stop within the "
+                    f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
+                )
+
+    def _split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        N = self.N
+        X = z[: 2 * (N + 1)].reshape(N + 1, 2).T
+        V = z[2 * (N + 1): 4 * (N + 1)].reshape(N + 1, 2).T
+        A = z[4 * (N + 1):].reshape(N, 2).T
+        return X, V, A
+
+    def _integrate(self, z: np.ndarray, nx0: float, ny0: float, nvx: float, nvy: float) -> np.ndarray:
+        """Exact re-integration from the start state with the (clipped) accelerations."""
+        N = self.N
+        A = np.clip(self._split(z)[2], -1.0, 1.0)
+        Xn = np.empty((2, N + 1))
+        Vn = np.empty((2, N + 1))
+        Xn[:, 0] = (nx0, ny0)
+        Vn[:, 0] = (nvx, nvy)
+        for k in range(N):
+            Xn[:, k + 1] = Xn[:, k] + self._cv * Vn[:, k] + self._ca2 * A[:, k]
+            Vn[:, k + 1] = Vn[:, k] + self._cvv * A[:, k]
+        return np.concatenate([Xn.T.ravel(), Vn.T.ravel(), A.T.ravel()])
+
+    def _feasible(self, z: np.ndarray, tol: float = 1e-7) -> bool:
+        lbx, ubx = self._bounds
+        X, V, _ = self._split(z)
+        zi = self._integrate(z, X[0, 0], X[1, 0], V[0, 0], V[1, 0])
+        Xi, Vi, Ai = self._split(zi)
+        if np.max(np.abs(Xi - X)) > 1e-6 or np.max(np.abs(Vi - V)) > 1e-6:
+            return False
+        if np.any(np.abs(Vi) > 1 + tol):
+            return False
+        if np.any(Xi < -tol) or np.any(Xi > 1 + tol):
+            return False
+        for j in range(1, self.r):
+            tau = j / self.r
+            Pj = Xi[:, :-1] + tau * self._cv[:, None] * Vi[:, :-1] + tau * tau * self._ca2[:, None] * Ai
+            if np.any(Pj < -tol) or np.any(Pj > 1 + tol):
+                return False
+        if self.config.end_at_rest and np.any(np.abs(Vi[:, -1]) > 1e-6):
+            return False
+        if self.limits.jmax_mm_s3 is not None and self.N > 1:
+            jn = self.limits.jmax_mm_s3 * self.dt / self.limits.amax_mm_s2
+            if np.any(np.abs(np.diff(Ai, axis=1)) > jn + tol):
+                return False
+        return bool(np.all(zi >= lbx - tol) and np.all(zi <= ubx + tol))
+
+    def _trajectory(self, z: np.ndarray, sx: float, sy: float, vx0: float, vy0: float) -> Trajectory:
+        lim, cfg = self.limits, self.config
+        nx0, ny0 = self._to_norm(np.array(sx), np.array(sy))
+        zi = self._integrate(z, float(nx0), float(ny0), vx0 / lim.vmax_mm_s, vy0 / lim.vmax_mm_s)
+        X, V, A = self._split(zi)
+        x0, y0, x1, y1 = lim.workspace
+        scale = np.array([[self.W], [self.H]])
+        off = np.array([[x0], [y0]])
+        Xm = X * scale + off
+        Vm = V * lim.vmax_mm_s
+        Am = A * lim.amax_mm_s2
+        t = np.arange(cfg.knots + 1) * (cfg.horizon_s / cfg.knots)
+        k = np.minimum(np.arange(cfg.knots + 1) // self.r, self.N - 1)
+        tau = (t - k * self.dt)[None, :]
+        pos = Xm[:, k] + Vm[:, k] * tau + 0.5 * Am[:, k] * tau**2
+        vel = Vm[:, k] + Am[:, k] * tau
+        pos[0] = np.clip(pos[0], x0, x1)
+        pos[1] = np.clip(pos[1], y0, y1)
+        acc = Am[:, k]
+        return Trajectory(t, pos[0], pos[1], vel[0], vel[1], acc[0], acc[1])
+
+    def _brake_guess(self, nx0: float, ny0: float, nvx: float, nvy: float) -> np.ndarray:
+        """Brake each axis to rest at full deceleration, then hold: always feasible when the
+        start can stop inside the workspace (checked before solving)."""
+        N = self.N
+        A = np.zeros((2, N))
+        v = np.array([nvx, nvy], float)
+        for k in range(N):
+            a = np.clip(-v / self._cvv, -1.0, 1.0)
+            A[:, k] = a
+            v = v + self._cvv * a
+        z = np.concatenate([np.zeros(4 * (N + 1)), A.T.ravel()])
+        return self._integrate(z, nx0, ny0, nvx, nvy)
+
+    def initial_guess(self, P: np.ndarray, start: tuple[float, float], v0: tuple[float, float]) -> np.ndarray:
+        """A lawnmower through the workspace, entered from the start, whose speed is modulated
+        so that the time spent near each point follows the target mass P (normalised units)."""
+        cfg, lim, N = self.config, self.limits, self.N
+        n = P.shape[0]
+        lanes = cfg.init_lanes or int(np.clip(round(0.55 * lim.vmax_mm_s * cfg.horizon_s / self.W), 2, 60))
+        h = 1.0 / lanes
+        pts = [np.array(start, float)]
+        corner_y = 0.5 * h if start[1] <= 0.5 else 1.0 - 0.5 * h
+        left = start[0] <= 0.5
+        ys = (np.arange(lanes) + 0.5) * h
+        if corner_y > 0.5:
+            ys = ys[::-1]
+        xs = np.linspace(0.02, 0.98, 100)
+        for j, yv in enumerate(ys):
+            xx = xs if (j % 2 == 0) == left else xs[::-1]
+            pts.append(np.column_stack([xx, np.full_like(xx, yv)]))
+        path = np.vstack([pts[0][None, :], *pts[1:]])
+        seg = np.hypot(*np.diff(path, axis=0).T)
+        i = np.clip((path[:, 1] * n).astype(int), 0, n - 1)
+        j = np.clip((path[:, 0] * n).astype(int), 0, n - 1)
+        dens = P[i, j] / P.mean()
+        dens = 0.5 * (dens[1:] + dens[:-1]) + 1e-6
+        vmax_n = 0.8 * lim.vmax_mm_s * np.hypot(1.0 / self.W, 1.0 / self.H) / math.sqrt(2.0)
+
+        def duration(c: float) -> float:
+            return float(np.sum(seg / np.minimum(vmax_n, c / dens)))
+
+        lo, hi = 1e-9, 1e9
+        for _ in range(100):
+            c = math.sqrt(lo * hi)
+            if duration(c) > cfg.horizon_s:
+                lo = c
+            else:
+                hi = c
+        tt = np.concatenate([[0.0], np.cumsum(seg / np.minimum(vmax_n, c / dens))])
+        tk = np.arange(N + 1) * self.dt
+        X = np.vstack([np.interp(tk, tt, path[:, 0]), np.interp(tk, tt, path[:, 1])])
+        Vn = np.gradient(X, self.dt, axis=1) * np.array([[self.W], [self.H]]) / lim.vmax_mm_s
+        Vn[:, 0] = np.array(v0) / lim.vmax_mm_s
+        An = np.diff(Vn, axis=1) / self._cvv
+        return np.concatenate([X.T.ravel(), np.clip(Vn, -1, 1).T.ravel(), np.clip(An, -1, 1).T.ravel()])
+
+
+class _Recorder:
+    """Keeps the best (lowest objective) feasible iterate of a solve."""
+
+    def __init__(self) -> None:
+        self.best: np.ndarray | None = None
+        self.best_f = math.inf
+        self._cb: Any = None
+
+    def reset(self, planner: Planner) -> None:
+        self.best, self.best_f = None, math.inf
+
+    def callback(self, ca: Any, planner: Planner) -> Any:
+        rec = self
+        nz = planner._nz
+        ng = planner._lbg.size
+
+        class _Iter(ca.Callback):
+            def __init__(self) -> None:
+                ca.Callback.__init__(self)
+                self.construct("ergodic_iterations", {})
+
+            def get_n_in(self) -> int:
+                return ca.nlpsol_n_out()
+
+            def get_n_out(self) -> int:
+                return 1
+
+            def get_name_in(self, i: int) -> str:
+                return ca.nlpsol_out(i)
+
+            def get_name_out(self, i: int) -> str:
+                return "ret"
+
+            def get_sparsity_in(self, i: int) -> Any:
+                name = ca.nlpsol_out(i)
+                if name in ("f",):
+                    return ca.Sparsity.dense(1, 1)
+                if name in ("x", "lam_x"):
+                    return ca.Sparsity.dense(nz, 1)
+                if name in ("g", "lam_g"):
+                    return ca.Sparsity.dense(ng, 1)
+                return ca.Sparsity(0, 0)
+
+            def eval(self, arg: list[Any]) -> list[Any]:
+                names = [ca.nlpsol_out(i) for i in range(ca.nlpsol_n_out())]
+                d = dict(zip(names, arg, strict=True))
+                f = float(d["f"])
+                g = np.asarray(d["g"]).ravel()
+                viol = max(float(np.max(planner._lbg - g, initial=0.0)), float(np.max(g - planner._ubg, initial=0.0)))
+                if viol < 1e-9 and f < rec.best_f:
+                    rec.best_f = f
+                    rec.best = np.asarray(d["x"]).ravel().copy()
+                return [0]
+
+        self._cb = _Iter()
+        return self._cb
+
+
+def _overlap(edges_src: np.ndarray, lo: float, hi: float, n: int) -> np.ndarray:
+    """Overlap lengths (n, len(edges_src) - 1) between n equal cells on [lo, hi] and the source
+    cells with the given edges."""
+    dst = np.linspace(lo, hi, n + 1)
+    a = np.maximum(dst[:-1, None], edges_src[None, :-1])
+    b = np.minimum(dst[1:, None], edges_src[None, 1:])
+    return np.maximum(b - a, 0.0)
+
+
+def _resample(target: TargetGrid, rect: tuple[float, float, float, float], nx: int, ny: int) -> np.ndarray:
+    """The target's mass on an ny x nx grid over rect (piecewise-constant density, by overlap)."""
+    ex0, ey0, ex1, ey1 = target.extent
+    tny, tnx = target.shape
+    ox = _overlap(np.linspace(ex0, ex1, tnx + 1), rect[0], rect[2], nx)
+    oy = _overlap(np.linspace(ey0, ey1, tny + 1), rect[1], rect[3], ny)
+    dens = target.values / (((ex1 - ex0) / tnx) * ((ey1 - ey0) / tny))
+    return oy @ dens @ ox.T
