@@ -210,7 +210,7 @@ def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: flo
     res = minimize_scalar(pinball, bounds=(lo, hi), method="bounded",
                           options={"xatol": 1e-11, "maxiter": 500})
     b = float(res.x)
-    if min(b - lo, hi - b) < 1e-9:
+    if abs(1.0 / b - 1.0) > 0.99 * m:
         raise DataError(
             f"tactile clock drift is beyond {max_drift_ppm:g} ppm: device stamps and receive "
             "times do not fit one clock (wrong units, or a jump)"

@@ -237,7 +237,7 @@ def test_bad_input_is_rejected(episode: kinsim.Episode) -> None:
     bad[7] = replace(bad[7], x_mm=math.nan)
     with pytest.raises(DataError, match=r"tags record 7: x_mm is not finite"):
         smooth(tags=bad)
-    clash = list(episode.status[:50]) + [replace(episode.status[10], x_mm=0.0)]
+    clash = [*episode.status[:50], replace(episode.status[10], x_mm=0.0)]
     with pytest.raises(DataError, match="same t_host_s"):
         smooth(status=clash)
     shifted = [replace(s, t_host_s=s.t_host_s + 1000.0) for s in episode.status]
