@@ -439,6 +439,13 @@ def test_camera_stream_delivers_frames(vrig: VirtualRigClient) -> None:
         assert (t1 - t0) == pytest.approx((i1 - i0) / 30.0, abs=0.003)  # camera clock, 30 Hz
     img = frames[-1][4]
     assert len(set(img[:: 997])) > 10  # an image, not a blank
+    # The disconnect fault closes the client's connection; later the camera is back.
+    assert vrig.control("disconnect camera 0.3")["ok"]
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        pass
+    time.sleep(0.6)
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        assert len(sock.recv(32)) > 0
 
 
 def test_faults_through_the_control_interface(vrig: VirtualRigClient) -> None:
@@ -449,6 +456,14 @@ def test_faults_through_the_control_interface(vrig: VirtualRigClient) -> None:
     assert not any(ln == "ok" for ln in vrig.read_lines(0.3))
     assert vrig.control("clear")["ok"]
     assert vrig.command("G21") == ["ok"]
+    # garbage on the line before the replies
+    assert vrig.control("fault gantry.garbage=1")["ok"]
+    try:
+        vrig.gantry.write(b"G21\n")
+        out = vrig.wait_for(lambda ln: ln.endswith("ok"))
+    finally:
+        vrig.control("clear")
+    assert out[-1] != "ok" and len(out[-1]) > 2
     # CRC errors on the bridge
     assert vrig.control("fault biotac.crc=0.5")["ok"]
     with serial.Serial(vrig.info["biotac"], 115200, timeout=0.1) as port:
@@ -533,9 +548,12 @@ def test_disconnect_and_reconnect(vrig: VirtualRigClient) -> None:
             vrig.gantry.read(1)
             vrig.gantry.write(b"?")
             time.sleep(0.01)
-    event = read_json_line(vrig.proc, 5.0)
-    assert event == {"event": "disconnect", "gantry": vrig.info["gantry"]}
-    event = read_json_line(vrig.proc, 5.0)
+    events = [read_json_line(vrig.proc, 5.0)]
+    while "reconnect" not in [e["event"] for e in events if "gantry" in e]:
+        events.append(read_json_line(vrig.proc, 5.0))
+    gantry_events = [e for e in events if "gantry" in e]  # (earlier tests' camera events too)
+    assert gantry_events[0] == {"event": "disconnect", "gantry": vrig.info["gantry"]}
+    event = gantry_events[1]
     assert event["event"] == "reconnect" and event["gantry"].startswith("/dev/pts/")
     assert vrig.control("status")["gantry"]["path"] == event["gantry"]
     vrig.gantry.close()
