@@ -308,8 +308,9 @@ class VirtualRig:
     def sim_time_s(self) -> float:
         return self.world.time_s - self._t0
 
-    def endpoints(self) -> dict[str, str]:
-        out = {"gantry": self.gantry_port.path, "biotac": self.biotac_port.path, "camera": self.camera.address}
+    def endpoints(self) -> dict[str, str | None]:
+        camera = self.camera.address if self.config.camera else None  # --no-camera: no frames to serve
+        out: dict[str, str | None] = {"gantry": self.gantry_port.path, "biotac": self.biotac_port.path, "camera": camera}
         if self._control is not None:
             host, port = self._control.getsockname()[:2]
             out["control"] = f"tcp://{host}:{port}"
@@ -641,7 +642,7 @@ class VirtualRig:
         return {"ok": False, "error": f"unknown command {line!r} (try help)"}
 
 
-def run(config: ServeConfig, on_ready: Callable[[dict[str, str]], None], on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
+def run(config: ServeConfig, on_ready: Callable[[dict[str, str | None]], None], on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
     """Build the virtual rig, report its endpoints, serve until stopped, clean up."""
     rig = VirtualRig(config, on_event=on_event)
     old = {signum: signal.signal(signum, lambda *_: rig.stop()) for signum in (signal.SIGINT, signal.SIGTERM)}
