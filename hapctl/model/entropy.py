@@ -67,7 +67,8 @@ def latents_from_data(model: CVAE, x: np.ndarray | None, c: np.ndarray | None, n
     """`n` latent vectors from the posteriors q(z | x_i, c_i) of `n` samples drawn from the data.
 
     `mode="mean"` returns the posterior means, `"sample"` one draw from each posterior. With no
-    data (`x` None or empty, the first round) they come from the prior N(0, I).
+    data (`x` None or empty, the first round) they come from the prior N(0, I). The encoder runs
+    without dropout; the model's mode is not touched.
     """
     import torch
 
@@ -84,13 +85,8 @@ def latents_from_data(model: CVAE, x: np.ndarray | None, c: np.ndarray | None, n
         raise DataError("latents_from_data: positions c are missing for the data x")
     xa, ca = check_pairs(x, c, cfg.data_dim)
     idx = rng.choice(xa.shape[0], size=n, replace=xa.shape[0] < n)
-    was_training = model.training
-    model.eval()
-    try:
-        with torch.inference_mode():
-            mu, logvar_z = model.encode(as_tensor(xa[idx]), as_tensor(ca[idx]))
-    finally:
-        model.train(was_training)
+    with torch.inference_mode():  # no dropout, whatever the model's mode
+        mu, logvar_z = model._encode(as_tensor(xa[idx]), model.encode_condition(as_tensor(ca[idx])), None)
     z = mu.numpy().astype(np.float64)
     if mode == "sample":
         z = z + np.exp(0.5 * logvar_z.numpy()) * rng.standard_normal(z.shape)
@@ -167,9 +163,10 @@ def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.n
                 chunk_rows: int = CHUNK_ROWS, workers: int | None = None) -> np.ndarray:
     """H averaged over `latents` (L, latent_dim) on the grid `xs_mm` x `ys_mm`: shape (ny, nx), rows = y.
 
-    One batched pass in inference mode (the model is in eval mode for it: no dropout); the
-    model's training mode is restored afterwards. `workers` threads share the blocks of the
-    pass (default: torch's thread count of the calling thread)."""
+    One batched pass in inference mode, without dropout whatever the model's mode (the mode is
+    not touched). `workers` threads share the blocks of the pass (default: torch's thread count
+    of the calling thread). While a trainer updates the weights, map a frozen copy
+    (`OnlineTrainer.model_copy()`)."""
     import torch
 
     from hapctl.model.cvae import as_tensor
@@ -182,14 +179,9 @@ def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.n
     if n_workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
     cond = grid_conditions(xs, ys)
-    was_training = model.training
-    model.eval()
-    try:
-        with torch.inference_mode():
-            fc = model.encode_condition(as_tensor(cond))
-            mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows, n_workers)
-    finally:
-        model.train(was_training)
+    with torch.inference_mode():
+        fc = model.encode_condition(as_tensor(cond))
+        mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows, n_workers)
     return gaussian_entropy(mean_logvar.numpy(), cfg.data_dim).reshape(ys.size, xs.size)
 
 

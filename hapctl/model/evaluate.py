@@ -5,8 +5,8 @@
   the position with the prior-mean latent z = 0.
 Both are squared errors in normalised electrode units, averaged over the 57 values (and over the
 samples unless `reduction="none"`, which returns one value per sample, e.g. to average over
-feature cells only). The model is evaluated in eval mode (no dropout), in inference mode, and
-its training mode is restored afterwards.
+feature cells only). Evaluated in inference mode without dropout; the model's mode is not
+touched (while a trainer runs, evaluate `OnlineTrainer.model_copy()`).
 """
 
 from __future__ import annotations
@@ -37,17 +37,12 @@ def _evaluate(model: CVAE, x: np.ndarray, c: np.ndarray, reduction: Reduction,
     if reduction not in ("mean", "none"):
         raise ConfigError(f"reduction must be 'mean' or 'none', got {reduction!r}")
     xa, ca = check_pairs(x, c, model.config.data_dim)
-    was_training = model.training
-    model.eval()
     per_sample = np.empty(xa.shape[0])
-    try:
-        with torch.inference_mode():
-            for s in range(0, xa.shape[0], EVAL_BATCH):
-                xb, cb = as_tensor(xa[s:s + EVAL_BATCH]), as_tensor(ca[s:s + EVAL_BATCH])
-                mean = predict(xb, cb)
-                per_sample[s:s + EVAL_BATCH] = (mean - xb).square().mean(dim=1).double().numpy()
-    finally:
-        model.train(was_training)
+    with torch.inference_mode():
+        for s in range(0, xa.shape[0], EVAL_BATCH):
+            xb, cb = as_tensor(xa[s:s + EVAL_BATCH]), as_tensor(ca[s:s + EVAL_BATCH])
+            mean = predict(xb, cb)
+            per_sample[s:s + EVAL_BATCH] = (mean - xb).square().mean(dim=1).double().numpy()
     return per_sample if reduction == "none" else float(per_sample.mean())
 
 
@@ -70,6 +65,6 @@ def conditional_mse(model: CVAE, x: np.ndarray, c: np.ndarray,
 
     def predict(xb: torch.Tensor, cb: torch.Tensor) -> torch.Tensor:
         z = torch.zeros((cb.shape[0], model.config.latent_dim), dtype=torch.float32)
-        return model.decode(z, cb)[0]
+        return model._decode(z, model.encode_condition(cb), None)[0]
 
     return _evaluate(model, x, c, reduction, predict)

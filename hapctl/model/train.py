@@ -127,6 +127,7 @@ class OnlineTrainer:
         self.optimizer = self._make_optimizer()
         self._data_lock = threading.Lock()
         self._train_lock = threading.Lock()
+        self._step_lock = threading.Lock()  # held during each optimiser step
         self._x = torch.empty((0, cfg.data_dim), dtype=torch.float32)
         self._c = torch.empty((0, 2), dtype=torch.float32)
         self._n = 0
@@ -245,22 +246,32 @@ class OnlineTrainer:
         s_loss = s_nll = s_kl = 0.0
         for _ in range(n_steps):
             x_buf, c_buf, n = self._batch_source()
-            idx = torch.randint(n, (batch,), generator=gen)
-            loss, nll, kl = model.loss(x_buf[idx], c_buf[idx], generator=gen)
-            value = float(loss.item())
-            if not math.isfinite(value):
-                step = self.steps
-                self._restore_good()
-                raise TrainingDiverged(f"non-finite loss ({value}) at step {step}; restored the "
-                                       f"last good state (step {self._good['steps']})")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            self.steps += 1
+            with self._step_lock:
+                idx = torch.randint(n, (batch,), generator=gen)
+                loss, nll, kl = model.loss(x_buf[idx], c_buf[idx], generator=gen)
+                value = float(loss.item())
+                if not math.isfinite(value):
+                    step = self.steps
+                    self._restore_good()
+                    raise TrainingDiverged(f"non-finite loss ({value}) at step {step}; restored the "
+                                           f"last good state (step {self._good['steps']})")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                self.steps += 1
             s_loss += value
             s_nll += float(nll.detach())
             s_kl += float(kl.detach())
         return s_loss, s_nll, s_kl
+
+    def model_copy(self) -> CVAE:
+        """A frozen copy of the current weights (eval mode, no gradients), taken between two
+        optimiser steps: map entropy or evaluate on it while training goes on."""
+        with self._step_lock:
+            copy_ = copy.deepcopy(self.model)
+        copy_.eval()
+        copy_.requires_grad_(False)
+        return copy_
 
     def _snapshot(self) -> dict[str, Any]:
         return {

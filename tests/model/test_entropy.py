@@ -67,9 +67,9 @@ def test_batched_map_equals_naive_per_cell_forward(encoding: str, rng) -> None:
     assert fast.shape == (5, 7)
     assert slow.std() > 1.0
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-3)
-    model.train()
-    entropy_map(model, xs, ys, z)
-    assert model.training  # mode restored
+    model.train()  # no dropout in the map whatever the mode, and the mode is left alone
+    np.testing.assert_array_equal(entropy_map(model, xs, ys, z, chunk_rows=4), fast)
+    assert model.training
 
 
 def test_workers_do_not_change_the_map(rng) -> None:

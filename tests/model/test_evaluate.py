@@ -64,3 +64,12 @@ def test_bad_input(model_and_data) -> None:
         reconstruction_mse(m, x, c.T)
     with pytest.raises(ConfigError, match="reduction"):
         conditional_mse(m, x, c, reduction="sum")  # type: ignore[arg-type]
+
+
+def test_no_dropout_in_train_mode_either(model_and_data) -> None:
+    m, x, c = model_and_data
+    m.eval()
+    a = (conditional_mse(m, x, c), reconstruction_mse(m, x, c))
+    m.train()
+    b = (conditional_mse(m, x, c), reconstruction_mse(m, x, c))
+    assert a == b and m.training

@@ -221,3 +221,31 @@ def test_trainer_threads_are_its_own_and_restored(rng) -> None:
     assert _same(*results)  # independent of the caller's thread count
     with pytest.raises(ConfigError, match="threads"):
         OnlineTrainer(SMALL, threads=0)
+
+
+def test_model_copy_is_frozen_while_training_goes_on(rng) -> None:
+    from hapctl.model.entropy import cell_centres, entropy_map
+
+    tr = OnlineTrainer(SMALL, seed=0)
+    tr.add(*_data(rng, 200))
+    tr.train_for(0.5)
+    frozen = tr.model_copy()
+    assert not frozen.training and not any(p.requires_grad for p in frozen.parameters())
+    assert _same(frozen.state_dict(), _weights(tr))
+    xs = cell_centres(0, 145, 8)
+    z = np.zeros((2, 6), dtype=np.float32)
+    before = entropy_map(frozen, xs, xs, z)
+    done = threading.Event()
+
+    def train() -> None:
+        tr.train_for(2.0)
+        done.set()
+
+    t = threading.Thread(target=train)
+    t.start()
+    copies = [tr.model_copy() for _ in range(3)]  # between steps, while training runs
+    t.join()
+    assert done.is_set() and tr.model.training
+    np.testing.assert_array_equal(entropy_map(frozen, xs, xs, z), before)
+    assert not _same(frozen.state_dict(), _weights(tr))
+    assert all(np.isfinite(entropy_map(m, xs, xs, z)).all() for m in copies)
