@@ -9,8 +9,9 @@ structurally (this package does not import hapctl):
 - `SimGantry` (Gantry): `follow(t, x, y)` cuts the planned path into short line segments (about
   `segment_s` long, ending on path knots) with a feed each (segment length over its planned
   duration), and streams them into the 15-block planner as the rig driver streams `$J=` jogs:
-  a segment is sent when a planner block is free and its planned start is at most `lead_s`
-  away, and reaches the planner `command_latency_s` later (the serial link). Each sent segment
+  a segment is sent when fewer than `max_queued_blocks` are queued or in flight and its planned
+  start is at most `lead_s` away (the rig driver's defaults: 8 blocks, 0.25 s), and reaches the
+  planner `command_latency_s` later (the serial link). Each sent segment
   is a `GantryCommand` record (t_host_s = when sent, t_due_s = when the plan meant the carriage
   to be at its end). Status reports are sampled at `status_hz` (GRBL's `?` polling, 20 Hz) and
   received `report_lag_s` later; `position_mm()` is the latest received report, as on the rig.
@@ -145,7 +146,8 @@ class GantryConfig:
     amax_mm_s2: tuple[float, float] = (500.0, 500.0)  # per axis ($120/$121)
     junction_deviation_mm: float = 0.010  # $11
     segment_s: float = 0.05  # planned duration of one streamed jog segment (GRBL: 25..60 ms)
-    lead_s: float = 0.3  # a segment is sent at most this long before its planned start
+    lead_s: float = 0.25  # a segment is sent at most this long before its planned start (rig: lookahead_s)
+    max_queued_blocks: int = 8  # never more jog blocks queued or in flight (rig: max_queued_blocks)
     command_latency_s: float = 0.002  # host send to planner (serial link and parsing)
     status_hz: float = 20.0  # status report polling
     report_lag_s: float = 0.015  # status sample to host receipt (GRBL's 5-20 ms plus USB)
@@ -155,6 +157,7 @@ class GantryConfig:
         MotionLimits(self.vmax_mm_s, self.amax_mm_s2, self.junction_deviation_mm)  # validates
         _check(math.isfinite(self.segment_s) and 0.005 <= self.segment_s <= 2.0, "segment_s", f"must be within 0.005..2 s, got {self.segment_s!r}")
         _check(math.isfinite(self.lead_s) and self.lead_s > 0, "lead_s", f"must be > 0, got {self.lead_s!r}")
+        _check(isinstance(self.max_queued_blocks, int) and 1 <= self.max_queued_blocks <= 15, "max_queued_blocks", f"must be 1..15, got {self.max_queued_blocks!r}")
         _finite_nonneg(self.command_latency_s, "command_latency_s")
         _check(math.isfinite(self.status_hz) and 0 < self.status_hz <= 1000, "status_hz", f"must be within 0..1000, got {self.status_hz!r}")
         _finite_nonneg(self.report_lag_s, "report_lag_s")
@@ -314,7 +317,8 @@ class SimGantry:
         while self._in_flight and self._in_flight[0][0] <= now + 1e-12:
             _, x, y, feed = self._in_flight.popleft()
             p.queue_line(x, y, feed, kind="jog")  # the host never has more in flight than fits
-        while self._segments and p.queued + len(self._in_flight) < p.limits.planner_blocks:
+        limit = min(cfg.max_queued_blocks, p.limits.planner_blocks)
+        while self._segments and p.queued + len(self._in_flight) < limit:
             x, y, feed, t_start, t_due = self._segments[0]
             if t_start - cfg.lead_s > now + 1e-12:
                 break
