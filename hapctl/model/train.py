@@ -127,7 +127,7 @@ class OnlineTrainer:
         self.optimizer = self._make_optimizer()
         self._data_lock = threading.Lock()
         self._train_lock = threading.Lock()
-        self._step_lock = threading.Lock()  # held during each optimiser step
+        self._step_lock = threading.RLock()  # held during each optimiser step and weight swap
         self._x = torch.empty((0, cfg.data_dim), dtype=torch.float32)
         self._c = torch.empty((0, 2), dtype=torch.float32)
         self._n = 0
@@ -283,10 +283,11 @@ class OnlineTrainer:
 
     def _restore_good(self) -> None:
         good = self._good
-        self.model.load_state_dict(good["model"])
-        self.optimizer.load_state_dict(copy.deepcopy(good["optimizer"]))
-        self.generator.set_state(good["generator"])
-        self.steps = good["steps"]
+        with self._step_lock:
+            self.model.load_state_dict(good["model"])
+            self.optimizer.load_state_dict(copy.deepcopy(good["optimizer"]))
+            self.generator.set_state(good["generator"])
+            self.steps = good["steps"]
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -311,7 +312,7 @@ class OnlineTrainer:
         diffs = _architecture_mismatch(state.get("config", {}), self.config)
         if diffs:
             raise CheckpointError(f"{where}: checkpoint of another architecture: " + "; ".join(diffs))
-        with self._train_lock:
+        with self._train_lock, self._step_lock:
             _load_weights(self.model, state["model"], where)
             try:
                 self.optimizer.load_state_dict(state["optimizer"])
