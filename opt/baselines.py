@@ -70,6 +70,7 @@ def random_walk(
 ) -> Trajectory:
     """A smooth random walk of `path_mm` (within 0.1 %), from rest at `start`, ending at rest,
     sampled every dt seconds. Keyword arguments go to :func:`random_walk_polyline`."""
+    _check_request(path_mm, start, limits)
     poly = random_walk_polyline(path_mm * 1.05 + 20.0, limits, start, rng, **kwargs)
     return parameterize_length(poly, limits, path_mm, dt)
 
@@ -106,7 +107,7 @@ def raster_polyline(path_mm: float, limits: Limits, start: tuple[float, float]) 
     def length(p: np.ndarray) -> float:
         return float(np.sum(np.hypot(*np.diff(p, axis=0).T)))
 
-    need = path_mm * 1.02 + 5.0
+    need = path_mm * 1.05 + 20.0
     n_max = max(2, int(height))
     for n in range(1, n_max + 1):
         p = lanes(n)

@@ -67,11 +67,20 @@ class Objective:
         self.kl_weight = float(kl_weight)
         self.fourier_weight = float(fourier_weight)
         self.eps = eps
-        self.params: ObjectiveParams | None = None
+        self._params: ObjectiveParams | None = None
         self._key: bytes | None = None
         self._cache: dict[str, object] = {}
         self.n_value = 0
         self.n_grad = 0
+
+    @property
+    def params(self) -> ObjectiveParams | None:
+        return self._params
+
+    @params.setter
+    def params(self, value: ObjectiveParams | None) -> None:
+        self._params = value
+        self._key = None  # new parameters: the cached evaluation is stale
 
     # -- statistics of a path (for histories and reports)
     def kernel_stats(self, px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:

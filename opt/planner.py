@@ -205,6 +205,10 @@ class Planner:
         self.dt = cfg.horizon_s / N
         self.r = cfg.knots // N
         dt = self.dt
+        # a braking tail after the horizon: the plan must end in a state from which the gantry
+        # can still stop inside the workspace (so the next plan always has a feasible start)
+        self.n_tail = 0 if cfg.end_at_rest else math.ceil(lim.vmax_mm_s / (lim.amax_mm_s2 * dt) - 1e-9)
+        NT = self.NT = N + self.n_tail
         Wv = np.array([self.W, self.H])
         cv = lim.vmax_mm_s * dt / Wv  # position change per unit (normalised) velocity
         ca2 = lim.amax_mm_s2 * dt * dt / (2 * Wv)
@@ -213,37 +217,38 @@ class Planner:
         if cfg.horizon_s * lim.vmax_mm_s < 1e-9:
             raise LimitsError("horizon too short")
 
-        X = ca.MX.sym("X", 2, N + 1)
-        V = ca.MX.sym("V", 2, N + 1)
-        A = ca.MX.sym("A", 2, N)
-        self._nz = 2 * (N + 1) * 2 + 2 * N
+        X = ca.MX.sym("X", 2, NT + 1)
+        V = ca.MX.sym("V", 2, NT + 1)
+        A = ca.MX.sym("A", 2, NT)
+        self._nz = 2 * (NT + 1) * 2 + 2 * NT
         cvd, ca2d = ca.DM(cv), ca.DM(ca2)
-        dyn_x = X[:, 1:] - X[:, :-1] - ca.repmat(cvd, 1, N) * V[:, :-1] - ca.repmat(ca2d, 1, N) * A
+        dyn_x = X[:, 1:] - X[:, :-1] - ca.repmat(cvd, 1, NT) * V[:, :-1] - ca.repmat(ca2d, 1, NT) * A
         dyn_v = V[:, 1:] - V[:, :-1] - cvv * A
         g = [ca.vec(dyn_x), ca.vec(dyn_v)]
-        lbg = [np.zeros(4 * N)]
-        ubg = [np.zeros(4 * N)]
+        lbg = [np.zeros(4 * NT)]
+        ubg = [np.zeros(4 * NT)]
         # positions at the output samples inside each interval stay in the workspace
         for j in range(1, self.r):
             tau = j / self.r
-            Pj = X[:, :-1] + tau * ca.repmat(cvd, 1, N) * V[:, :-1] + tau * tau * ca.repmat(ca2d, 1, N) * A
+            Pj = X[:, :-1] + tau * ca.repmat(cvd, 1, NT) * V[:, :-1] + tau * tau * ca.repmat(ca2d, 1, NT) * A
             g.append(ca.vec(Pj))
-            lbg.append(np.zeros(2 * N))
-            ubg.append(np.ones(2 * N))
-        if lim.jmax_mm_s3 is not None and N > 1:
+            lbg.append(np.zeros(2 * NT))
+            ubg.append(np.ones(2 * NT))
+        if lim.jmax_mm_s3 is not None and NT > 1:
             jn = lim.jmax_mm_s3 * dt / lim.amax_mm_s2
             g.append(ca.vec(A[:, 1:] - A[:, :-1]))
-            lbg.append(-jn * np.ones(2 * (N - 1)))
-            ubg.append(jn * np.ones(2 * (N - 1)))
+            lbg.append(-jn * np.ones(2 * (NT - 1)))
+            ubg.append(jn * np.ones(2 * (NT - 1)))
         self._lbg = np.concatenate(lbg)
         self._ubg = np.concatenate(ubg)
 
         # path points for the measures: knots, then sub-samples of every interval
         P = cfg.points_per_interval
-        pts = [X]
+        Xp, Vp, Ap = X[:, : N + 1], V[:, :N], A[:, :N]
+        pts = [Xp]
         for j in range(1, P):
             tau = j / P
-            pts.append(X[:, :-1] + tau * ca.repmat(cvd, 1, N) * V[:, :-1] + tau * tau * ca.repmat(ca2d, 1, N) * A)
+            pts.append(Xp[:, :-1] + tau * ca.repmat(cvd, 1, N) * Vp + tau * tau * ca.repmat(ca2d, 1, N) * Ap)
         allpts = ca.horzcat(*pts)
         self._M = int(allpts.shape[1])
         w = np.ones(self._M)
@@ -344,7 +349,7 @@ class Planner:
     ) -> PlanResult:
         """Plan one horizon from `start` (mm) moving at `start_velocity` (mm/s), continuing the
         coverage `history`, optionally warm-started from a previous plan of this planner."""
-        lim, cfg, N = self.limits, self.config, self.N
+        lim, cfg, N = self.limits, self.config, self.NT
         sx, sy = float(start[0]), float(start[1])
         lim.check_start(sx, sy)
         vx0, vy0 = float(start_velocity[0]), float(start_velocity[1])
@@ -356,7 +361,6 @@ class Planner:
             raise ValueError("history: coverage from a planner with different grids")
         rho = hist.duration_s / (hist.duration_s + cfg.horizon_s)
         self.objective.params = ObjectiveParams(P, phi_k, hist.Q, hist.C, rho)
-        self.objective._key = None
 
         nx0, ny0 = self._to_norm(np.array(sx), np.array(sy))
         lbX = np.zeros((2, N + 1))
@@ -365,8 +369,7 @@ class Planner:
         lbV = -np.ones((2, N + 1))
         ubV = np.ones((2, N + 1))
         lbV[:, 0] = ubV[:, 0] = np.clip(np.array([vx0, vy0]) / lim.vmax_mm_s, -1.0, 1.0)
-        if cfg.end_at_rest:
-            lbV[:, -1] = ubV[:, -1] = 0.0
+        lbV[:, -1] = ubV[:, -1] = 0.0  # at rest at the end of the plan or of its braking tail
         lbA = -np.ones((2, N))
         ubA = np.ones((2, N))
         lbx = np.concatenate([lbX.ravel("F"), lbV.ravel("F"), lbA.ravel("F")])
@@ -424,7 +427,7 @@ class Planner:
                 )
 
     def _split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        N = self.N
+        N = self.NT
         X = z[: 2 * (N + 1)].reshape(N + 1, 2).T
         V = z[2 * (N + 1): 4 * (N + 1)].reshape(N + 1, 2).T
         A = z[4 * (N + 1):].reshape(N, 2).T
@@ -432,7 +435,7 @@ class Planner:
 
     def _integrate(self, z: np.ndarray, nx0: float, ny0: float, nvx: float, nvy: float) -> np.ndarray:
         """Exact re-integration from the start state with the (clipped) accelerations."""
-        N = self.N
+        N = self.NT
         A = np.clip(self._split(z)[2], -1.0, 1.0)
         Xn = np.empty((2, N + 1))
         Vn = np.empty((2, N + 1))
@@ -459,9 +462,9 @@ class Planner:
             Pj = Xi[:, :-1] + tau * self._cv[:, None] * Vi[:, :-1] + tau * tau * self._ca2[:, None] * Ai
             if np.any(Pj < -tol) or np.any(Pj > 1 + tol):
                 return False
-        if self.config.end_at_rest and np.any(np.abs(Vi[:, -1]) > 1e-6):
+        if np.any(np.abs(Vi[:, -1]) > 1e-6):
             return False
-        if self.limits.jmax_mm_s3 is not None and self.N > 1:
+        if self.limits.jmax_mm_s3 is not None and self.NT > 1:
             jn = self.limits.jmax_mm_s3 * self.dt / self.limits.amax_mm_s2
             if np.any(np.abs(np.diff(Ai, axis=1)) > jn + tol):
                 return False
@@ -491,7 +494,7 @@ class Planner:
     def _brake_guess(self, nx0: float, ny0: float, nvx: float, nvy: float) -> np.ndarray:
         """Brake each axis to rest at full deceleration, then hold: always feasible when the
         start can stop inside the workspace (checked before solving)."""
-        N = self.N
+        N = self.NT
         A = np.zeros((2, N))
         v = np.array([nvx, nvy], float)
         for k in range(N):
@@ -537,10 +540,12 @@ class Planner:
             else:
                 hi = c
         tt = np.concatenate([[0.0], np.cumsum(seg / np.minimum(vmax_n, c / dens))])
-        tk = np.arange(N + 1) * self.dt
+        tk = np.arange(self.NT + 1) * self.dt
         X = np.vstack([np.interp(tk, tt, path[:, 0]), np.interp(tk, tt, path[:, 1])])
         Vn = np.gradient(X, self.dt, axis=1) * np.array([[self.W], [self.H]]) / lim.vmax_mm_s
         Vn[:, 0] = np.array(v0) / lim.vmax_mm_s
+        Vn[:, N + 1:] = 0.0
+        X[:, N + 1:] = X[:, N: N + 1]
         An = np.diff(Vn, axis=1) / self._cvv
         return np.concatenate([X.T.ravel(), np.clip(Vn, -1, 1).T.ravel(), np.clip(An, -1, 1).T.ravel()])
 

@@ -1,0 +1,197 @@
+"""The planner: limits on random targets, start state, history, warm starts, fallbacks, errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from opt.baselines import random_walk, raster
+from opt.errors import InfeasibleError, TargetError
+from opt.grid import TargetGrid
+from opt.limits import Limits, check_path
+from opt.metrics import evaluate, kl_grid
+from opt.planner import Planner, PlannerConfig
+
+SMALL = PlannerConfig(horizon_s=10.0, knots=100, control_intervals=50, kl_grid=20,
+                      fourier_terms=12, max_iter=40)
+
+
+def random_target(rng: np.random.Generator, n: int = 50, extent=(0.0, 0.0, 145.0, 145.0)) -> TargetGrid:
+    """A floor plus a few Gaussian bumps and a thin line, at random places."""
+    g = TargetGrid(np.ones((n, n)), extent)
+    xc, yc = g.centres()
+    X, Y = np.meshgrid(xc, yc)
+    v = np.full_like(X, 0.05)
+    x0, y0, x1, y1 = extent
+    for _ in range(rng.integers(1, 4)):
+        cx, cy = rng.uniform(x0, x1), rng.uniform(y0, y1)
+        sd = rng.uniform(4, 25)
+        v += rng.uniform(0.3, 1) * np.exp(-((X - cx) ** 2 + (Y - cy) ** 2) / (2 * sd**2))
+    a = rng.uniform(0, np.pi)
+    d = np.abs((X - 0.5 * (x0 + x1)) * np.sin(a) - (Y - 0.5 * (y0 + y1)) * np.cos(a))
+    v += 0.8 * (d < 3)
+    return TargetGrid(v, extent)
+
+
+def assert_feasible(res, limits: Limits, start, start_v=(0.0, 0.0)) -> None:
+    c = check_path(res.t, res.x, res.y, limits)
+    assert c["max_axis_speed"] <= limits.vmax_mm_s * 1.01
+    assert c["max_axis_acc"] <= limits.amax_mm_s2 * 1.01
+    assert c["out_of_bounds"] == 0
+    assert np.max(np.abs(np.r_[res.vx, res.vy])) <= limits.vmax_mm_s * (1 + 1e-6)
+    assert np.max(np.abs(np.r_[res.ax, res.ay])) <= limits.amax_mm_s2 * (1 + 1e-6)
+    assert (res.x[0], res.y[0]) == pytest.approx(start, abs=1e-9)
+    assert (res.vx[0], res.vy[0]) == pytest.approx(start_v, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def small_planner() -> Planner:
+    return Planner(Limits(), SMALL)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_limits_respected_on_random_targets(small_planner: Planner, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    target = random_target(rng)
+    start = tuple(rng.uniform(5, 140, 2))
+    res = small_planner.solve(target, start)
+    assert_feasible(res, small_planner.limits, start)
+    assert res.trajectory.t[-1] == pytest.approx(SMALL.horizon_s)
+    assert len(res.t) == SMALL.knots + 1
+    assert res.iterations > 0 and np.isfinite(res.kl) and np.isfinite(res.erg)
+    # better than the baselines of the same path length on both measures
+    fig = evaluate(target, res.t, res.x, res.y)
+    for base in (raster(fig["path_mm"], small_planner.limits, start),
+                 random_walk(fig["path_mm"], small_planner.limits, start, rng)):
+        b = evaluate(target, base.t, base.x, base.y)
+        assert fig["kl_sigma5"] < b["kl_sigma5"]
+        assert fig["erg_K10"] < b["erg_K10"]
+
+
+def test_offset_smaller_workspace_and_start_velocity(rng: np.random.Generator) -> None:
+    limits = Limits(80.0, 300.0, (20.0, 35.0, 120.0, 100.0))
+    planner = Planner(limits, SMALL)
+    target = random_target(rng)  # covers the whole token; only the workspace part is reachable
+    start, v0 = (110.0, 40.0), (60.0, -40.0)
+    res = planner.solve(target, start, start_velocity=v0)
+    assert_feasible(res, limits, start, v0)
+    # the planner's KL grid carries only the reachable mass
+    P, _ = planner.target_params(target)
+    assert P.sum() == pytest.approx(1.0)
+
+
+def test_jerk_limit_and_end_at_rest(rng: np.random.Generator) -> None:
+    limits = Limits(jmax_mm_s3=2000.0)
+    planner = Planner(limits, dataclasses.replace(SMALL, end_at_rest=True))
+    res = planner.solve(random_target(rng), (72.5, 72.5))
+    assert_feasible(res, limits, (72.5, 72.5))
+    jerk = np.abs(np.diff(np.r_[res.ax[:: planner.r]], axis=0)) / planner.dt
+    assert jerk.max() <= 2000.0 * (1 + 1e-6)
+    assert (res.vx[-1], res.vy[-1]) == pytest.approx((0.0, 0.0), abs=1e-6)
+
+
+def test_warm_start_reduces_iterations(rng: np.random.Generator) -> None:
+    cfg = dataclasses.replace(SMALL, max_iter=400, obj_change_tol=1e-5, acceptable_iter=5)
+    planner = Planner(Limits(), cfg)
+    target = random_target(rng)
+    cold = planner.solve(target, (40.0, 60.0))
+    warm = planner.solve(target, (40.0, 60.0), warm=cold)
+    assert cold.converged and warm.converged
+    assert warm.iterations < cold.iterations
+    assert warm.objective <= cold.objective * (1 + 1e-3)
+    # a slightly changed target (the next entropy map) also starts from the previous plan
+    nudged = TargetGrid(target.values * (1 + 0.05 * rng.random(target.shape)), target.extent)
+    again = planner.solve(nudged, (40.0, 60.0), warm=cold)
+    assert again.iterations < planner.solve(nudged, (40.0, 60.0)).iterations
+
+
+def test_history_aware_plans_cover_what_earlier_plans_missed(small_planner: Planner) -> None:
+    target = TargetGrid(np.ones((50, 50)))
+    first = small_planner.solve(target, (20.0, 20.0))
+    start, v0 = first.trajectory.end_state()[:2], first.trajectory.end_state()[2:]
+    with_history = small_planner.solve(target, start, v0, history=first.coverage)
+    without = small_planner.solve(target, start, v0)
+    assert_feasible(with_history, small_planner.limits, start, v0)
+
+    def joined(second):
+        return np.r_[first.x, second.x[1:]], np.r_[first.y, second.y[1:]]
+
+    kl_with = kl_grid(target, *joined(with_history))
+    kl_without = kl_grid(target, *joined(without))
+    assert kl_with < 0.8 * kl_without
+    # the history-aware plan stays away from where the first plan already was
+    def near_first(res) -> float:
+        d = np.hypot(res.x[:, None] - first.x[None, :], res.y[:, None] - first.y[None, :]).min(axis=1)
+        return float(np.mean(d < 6.0))
+
+    assert near_first(with_history) < near_first(without)
+    # coverages add up time-weighted
+    total = first.coverage + with_history.coverage
+    assert total.duration_s == pytest.approx(2 * SMALL.horizon_s)
+    np.testing.assert_allclose(total.Q, 0.5 * (first.coverage.Q + with_history.coverage.Q))
+
+
+def test_coverage_of_a_path_matches_the_plan_statistics(small_planner: Planner) -> None:
+    res = small_planner.solve(TargetGrid(np.ones((20, 20))), (70.0, 70.0))
+    cov = small_planner.coverage(res.t, res.x, res.y)
+    # from the 0.1 s samples, linearly interpolated, against the exact sub-samples of the plan
+    np.testing.assert_allclose(cov.Q, res.coverage.Q, atol=0.15 * res.coverage.Q.max())
+    assert np.corrcoef(cov.Q.ravel(), res.coverage.Q.ravel())[0, 1] > 0.99
+    np.testing.assert_allclose(cov.C, res.coverage.C, atol=0.02 * np.abs(res.coverage.C).max())
+
+
+def test_unconverged_solve_returns_a_feasible_flagged_plan(rng: np.random.Generator) -> None:
+    planner = Planner(Limits(), dataclasses.replace(SMALL, max_iter=2))
+    res = planner.solve(random_target(rng), (72.5, 72.5), start_velocity=(100.0, -80.0))
+    assert not res.converged
+    assert_feasible(res, planner.limits, (72.5, 72.5), (100.0, -80.0))
+
+
+def test_bad_input_is_named(small_planner: Planner) -> None:
+    target = TargetGrid(np.ones((10, 10)))
+    with pytest.raises(InfeasibleError, match="outside the workspace"):
+        small_planner.solve(target, (150.0, 10.0))
+    with pytest.raises(InfeasibleError, match="cannot stop"):
+        small_planner.solve(target, (144.0, 72.0), start_velocity=(110.0, 0.0))
+    with pytest.raises(InfeasibleError, match="exceeds vmax"):
+        small_planner.solve(target, (72.0, 72.0), start_velocity=(0.0, 130.0))
+    with pytest.raises(TargetError, match="no mass inside"):
+        Planner(Limits(workspace=(0, 0, 50, 50)), SMALL).solve(
+            TargetGrid(np.pad(np.ones((5, 5)), ((10, 0), (10, 0)))), (10.0, 10.0))
+    with pytest.raises(ValueError, match="multiple"):
+        PlannerConfig(knots=300, control_intervals=7)
+
+
+@pytest.mark.slow
+def test_standard_problem_on_unseen_targets_beats_baselines() -> None:
+    """The default planner on targets it was never tuned on: limits, both measures beat the
+    random walk and the raster of the same length."""
+    planner = Planner()
+    for seed in (11, 12):
+        rng = np.random.default_rng(seed)
+        target = random_target(rng, n=100)
+        res = planner.solve(target, (72.5, 72.5))
+        assert_feasible(res, planner.limits, (72.5, 72.5))
+        fig = evaluate(target, res.t, res.x, res.y)
+        for base in (raster(fig["path_mm"], planner.limits, (72.5, 72.5)),
+                     random_walk(fig["path_mm"], planner.limits, (72.5, 72.5), rng)):
+            b = evaluate(target, base.t, base.x, base.y)
+            assert fig["kl_sigma5"] < 0.5 * b["kl_sigma5"]
+            assert fig["erg_K20"] < 0.5 * b["erg_K20"]
+
+
+@pytest.mark.slow
+def test_standard_problem_meets_the_benchmark_quality(shared_dir) -> None:
+    """The three yardstick targets with the defaults: the issue's quality bars (not timing)."""
+    best = {"blobs": (0.028, 0.103e-6), "ring": (0.200, 0.034e-6), "edges": (0.220, 0.072e-6)}
+    planner = Planner()
+    for name, (kl_ref, erg_ref) in best.items():
+        target = TargetGrid(np.load(shared_dir / "bench" / f"target_{name}.npy"))
+        res = planner.solve(target, (72.5, 72.5))
+        fig = evaluate(target, res.t, res.x, res.y)
+        assert fig["kl_sigma5"] <= 1.1 * kl_ref, name
+        assert fig["erg_K20"] <= 1.5 * erg_ref, name
+        assert fig["max_axis_speed"] <= 120 * 1.01 and fig["max_axis_acc"] <= 500 * 1.01
+        assert fig["out_of_bounds"] == 0
