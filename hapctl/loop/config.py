@@ -21,10 +21,6 @@ class LoopConfig:
     lawnmower path."""
     budget_mm: float = 20_000.0
     """Total path length of the run (mm); the last episode is cut where the budget runs out."""
-    episode_s: float = 30.0
-    """Duration of one planned episode (s)."""
-    knots: int = 300
-    """Knots of one episode's plan (the planner's time step is episode_s / knots)."""
     chunk_s: float = 0.5
     """Plant time between two updates of alignment and training (s)."""
     plan_lead: float = 0.5
@@ -36,21 +32,24 @@ class LoopConfig:
     exploration_floor: float = 0.05
     """Least share of the target's mass on the low-entropy part of the scene."""
     baseline_speed_mm_s: float = 60.0
-    """Mean speed used to size a random-walk or raster episode: path per episode = this * episode_s."""
+    """Mean speed used to size a random-walk or raster episode: path per episode = this times
+    the planner's horizon (`[planner] horizon_s`, the duration of an episode)."""
     test_lane_mm: float = 4.0
     """Lane spacing of the dense raster pass that collects the held-out test set (mm)."""
     test_speed_mm_s: float = 60.0
     """Speed of the test raster pass (mm/s)."""
     feature_radius_mm: float = 5.0
     """Cells within this distance of an edge or object count as feature cells in the metrics (mm)."""
+    tare_span_counts: float = 800.0
+    """Half-width of the normalisation range around the rest value of each electrode (counts):
+    pressing lowers a BioTac's electrode counts and lifting off raises them, each by up to about
+    the ~1000-count span of the electrode's response."""
     seed: int = 0
 
     def __post_init__(self) -> None:
         check(self.strategy in STRATEGIES, "loop.strategy", f"must be one of {', '.join(STRATEGIES)}")
         check(self.budget_mm > 0, "loop.budget_mm", "must be positive")
-        check(self.episode_s > 0, "loop.episode_s", "must be positive")
-        check(self.knots >= 10, "loop.knots", "must be at least 10")
-        check(0 < self.chunk_s <= self.episode_s, "loop.chunk_s", "must be in (0, episode_s]")
+        check(0 < self.chunk_s <= 10.0, "loop.chunk_s", "must be in (0, 10] s")
         check(0.0 <= self.plan_lead < 1.0, "loop.plan_lead", "must be in [0, 1)")
         check(self.entropy_cells >= 4, "loop.entropy_cells", "must be at least 4")
         check(self.latents >= 1, "loop.latents", "must be at least 1")
@@ -58,4 +57,5 @@ class LoopConfig:
         check(self.baseline_speed_mm_s > 0, "loop.baseline_speed_mm_s", "must be positive")
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
+        check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")

@@ -19,9 +19,15 @@ from hapctl.devices import Gantry, PoseSource, TactileSensor
 
 
 class Plant(Protocol):
-    gantry: Gantry
-    tactile: TactileSensor
-    poses: PoseSource
+    @property
+    def gantry(self) -> Gantry: ...
+
+    @property
+    def tactile(self) -> TactileSensor: ...
+
+    @property
+    def poses(self) -> PoseSource: ...
+
     realtime: bool
     name: str
 

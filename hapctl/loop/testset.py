@@ -76,7 +76,7 @@ def collect_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float
         plant.tactile.drain()  # the approach is not part of the pass
         for x, y in pts[1:]:
             gantry.move_to(float(x), float(y), feed)
-        frames = []
+        frames: list[Any] = []
         while gantry.busy():
             plant.advance(1.0)
             frames += plant.tactile.drain()
@@ -88,7 +88,7 @@ def collect_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float
         raise DataError("the test pass produced no readings")
     seq = np.array([f.seq for f in frames])
     counts = np.stack([np.asarray(f.counts) for f in frames]).astype(np.int16)
-    pos = np.array([(f.x_mm, f.y_mm) for f in frames], dtype=float)
+    pos = np.array([(f.x_mm, f.y_mm) for f in frames], dtype=np.float64)  # ground truth
     ends = windows_from_frames(seq, counts)
     win = np.stack([counts[ends - 2], counts[ends - 1], counts[ends]], axis=1)
     c = pos[ends]

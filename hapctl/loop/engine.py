@@ -1,0 +1,447 @@
+"""The closed loop (the paper's Fig. "Closed loop data collection"), for any plant.
+
+    tare -> plan episode 0 on a uniform target
+    for each episode:
+        the gantry follows the plan; every `chunk_s` the raw streams are stored, aligned
+        (online Kalman fusion, fixed lag), windowed into samples and fed to the trainer, which
+        trains for the budget owed per second of data collected
+        at `plan_lead` of the episode the next plan is computed (in a worker process) on the
+        model's entropy map as it is then, and queued behind the current one
+        at the end: evaluation on the held-out set, entropy map, salience, the episode saved
+
+Time on the plant: in lockstep simulation the plant's clock is simulated time and the loop is
+deterministic; planning runs in wall-clock parallel, and its cost to the sensor (a plan that
+would have been late on a real-time rig) is accounted in `duty_cycle` without changing the
+simulation. On a rig the clock is the host's, and `duty_cycle` is measured.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hapctl.errors import DataError
+from hapctl.loop.config import LoopConfig
+from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate
+from hapctl.loop.plants import Plant
+from hapctl.loop.progress import Progress
+from hapctl.loop.salience import salience_auc
+from hapctl.loop.testset import TestSet
+
+TACTILE_HZ = 100.0
+
+
+@dataclass
+class Streams:
+    """Raw records of one stretch of plant time, as received."""
+
+    commands: list[Any] = field(default_factory=list)
+    status: list[Any] = field(default_factory=list)
+    tags: list[Any] = field(default_factory=list)
+    frames: list[Any] = field(default_factory=list)
+
+    def extend(self, other: Streams) -> None:
+        self.commands += other.commands
+        self.status += other.status
+        self.tags += other.tags
+        self.frames += other.frames
+
+    def tail(self, since_s: float) -> Streams:
+        return Streams([r for r in self.commands if r.t_host_s >= since_s],
+                       [r for r in self.status if r.t_host_s >= since_s],
+                       [r for r in self.tags if r.t_host_s >= since_s],
+                       [r for r in self.frames if r.t_host_s >= since_s])
+
+
+def drain(plant: Plant) -> Streams:
+    return Streams(plant.gantry.drain_commands(), plant.gantry.drain_status(),
+                   plant.poses.drain(), plant.tactile.drain())
+
+
+RECORD_FIELDS = {
+    "/gantry/command": ("t_host_s", "t_due_s", "x_mm", "y_mm", "feed_mm_min"),
+    "/gantry/status": ("t_host_s", "state", "x_mm", "y_mm", "z_mm", "feed_mm_min"),
+    "/camera/tag": ("t_host_s", "t_device_s", "frame_index", "x_mm", "y_mm", "tag_id"),
+    "/biotac/frame": ("t_host_s", "t_device_s", "seq", "counts"),
+}
+
+
+def _record(rec: Any, names: tuple[str, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for n in names:
+        v = getattr(rec, n)
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, np.generic):
+            v = v.item()
+        out[n] = v
+    return out
+
+
+def write_raw(writer: Any, s: Streams) -> None:
+    for topic, records in (("/gantry/command", s.commands), ("/gantry/status", s.status),
+                           ("/camera/tag", s.tags), ("/biotac/frame", s.frames)):
+        names = RECORD_FIELDS[topic]
+        for r in records:
+            writer.write(topic, float(r.t_host_s), _record(r, names))
+
+
+@dataclass
+class EpisodeResult:
+    k: int
+    plan: Plan
+    target: np.ndarray
+    entropy: np.ndarray
+    samples: dict[str, np.ndarray]
+    metrics: dict[str, Any]
+    alignment: dict[str, Any]
+    checkpoint: bytes
+
+
+@dataclass
+class Components:
+    """What the loop composes: model trainer, alignment, planner settings, scene information."""
+
+    trainer: Any  # hapctl.model.OnlineTrainer
+    align_config: Any  # hapctl.align.AlignConfig
+    limits: Any  # opt.limits.Limits
+    planner: Any  # opt.planner.PlannerConfig (horizon and knots fix the episode)
+    features: np.ndarray | None = None  # ground-truth feature mask over the workspace (sim)
+    testset: TestSet | None = None
+
+
+def grid_axes(workspace_mm: tuple[float, float, float, float], n: int) -> tuple[np.ndarray, np.ndarray]:
+    x0, y0, x1, y1 = workspace_mm
+    xs = x0 + (np.arange(n) + 0.5) * (x1 - x0) / n
+    ys = y0 + (np.arange(n) + 0.5) * (y1 - y0) / n
+    return xs, ys
+
+
+class Explorer:
+    """Runs episodes of one strategy on one plant, saving each in the run store."""
+
+    def __init__(self, plant: Plant, cfg: LoopConfig, parts: Components, store: Any,
+                 progress: Progress | None = None,
+                 on_episode: Callable[[EpisodeResult], None] | None = None) -> None:
+        self.plant = plant
+        self.cfg = cfg
+        self.parts = parts
+        self.store = store
+        self.progress = progress or Progress(quiet=True)
+        self.on_episode = on_episode
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 20]))
+        self.workspace = tuple(float(v) for v in parts.limits.workspace)
+        self.xs, self.ys = grid_axes(self.workspace, cfg.entropy_cells)  # type: ignore[arg-type]
+        self.episode_s = float(parts.planner.horizon_s)
+        self.dt_plan = self.episode_s / parts.planner.knots
+        self.tare: Any = None
+        self.clocks: Any = None
+        self.history: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (t, x, y) run so far
+        self.spent_mm = 0.0
+        self.idle_s = 0.0
+        self.collect_s = 0.0
+        self.wall0 = time.perf_counter()
+        self._worker: ErgodicWorker | None = None
+        self._recent = Streams()
+
+    # -- set-up ---------------------------------------------------------------------------
+    def calibrate(self, rest_s: float = 1.0) -> None:
+        """Tare at rest on the token and a first fit of the BioTac clock."""
+        from hapctl.align import estimate_clocks
+        from rig.biotac import Tare
+
+        self.plant.advance(rest_s)
+        s = drain(self.plant)
+        if len(s.frames) < 10:
+            raise DataError(f"only {len(s.frames)} BioTac frames in {rest_s:g} s at rest: is the "
+                            "sensor streaming?")
+        counts = np.stack([np.asarray(f.counts) for f in s.frames]).astype(float)
+        base = np.median(counts, axis=0)
+        noise = 1.4826 * np.median(np.abs(counts - base), axis=0)
+        span = self.cfg.tare_span_counts
+        self.tare = Tare(base, np.clip(base - span, 0, 4095), np.clip(base + span, 0, 4095),
+                         np.maximum(noise, 1.0))
+        self.clocks = estimate_clocks(tactile=s.frames, config=self.parts.align_config)
+        self._recent = s
+
+    # -- planning -------------------------------------------------------------------------
+    @property
+    def ergodic(self) -> bool:
+        return self.cfg.strategy in ("active", "uniform")
+
+    def _worker_pool(self) -> ErgodicWorker:
+        if self._worker is None:
+            self._worker = ErgodicWorker(self.parts.limits, self.parts.planner)
+        return self._worker
+
+    def request_plan(self, target: np.ndarray, start: tuple[float, float, float, float]) -> Any:
+        """A Future[Plan] (ergodic strategies) or a Plan (baselines) starting at `start`."""
+        x, y, vx, vy = start
+        if self.ergodic:
+            return self._worker_pool().submit(target, self.workspace, (x, y), (vx, vy),  # type: ignore[arg-type]
+                                              self.history)
+        path = min(self.cfg.baseline_speed_mm_s * self.episode_s,
+                   max(self.cfg.budget_mm - self.spent_mm, 1.0))
+        return baseline_plan(self.cfg.strategy, path, self.parts.limits, (x, y), self.rng,
+                             self.dt_plan)
+
+    def current_target(self, x_recent: np.ndarray | None, c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(target, entropy) on the entropy grid: the model's map for `active`, uniform else."""
+        from hapctl.model import entropy_map, latents_from_data, target_from_entropy, uniform_target
+
+        model = self.parts.trainer.model
+        latents = latents_from_data(model, x_recent, c_recent, self.cfg.latents, self.rng)
+        ent = entropy_map(model, self.xs, self.ys, latents)
+        if self.cfg.strategy == "active" and self.parts.trainer.n_samples > 0:
+            return target_from_entropy(ent, floor=self.cfg.exploration_floor), ent
+        return uniform_target(ent.shape), ent
+
+    # -- evaluation -----------------------------------------------------------------------
+    def evaluate(self, entropy: np.ndarray) -> dict[str, float]:
+        from hapctl.model import conditional_mse, reconstruction_mse
+
+        out: dict[str, float] = {}
+        ts = self.parts.testset
+        model = self.parts.trainer.model
+        if ts is not None and len(ts):
+            x = ts.x(self.tare.normalise)
+            out["test_recon_mse"] = float(reconstruction_mse(model, x, ts.c))
+            out["test_cond_mse"] = float(conditional_mse(model, x, ts.c))
+            if ts.feature.any():
+                out["test_cond_mse_features"] = float(conditional_mse(model, x[ts.feature], ts.c[ts.feature]))
+                out["test_var_features"] = float(np.mean(np.var(x[ts.feature], axis=0)))
+        if self.parts.features is not None:
+            try:
+                out["salience_auc"] = salience_auc(entropy, self.parts.features)
+            except DataError:
+                pass
+        return out
+
+    # -- one episode ----------------------------------------------------------------------
+    def run(self, start_episode: int = 0) -> list[EpisodeResult]:
+        """Episodes until the budget is spent. Returns their results (also saved)."""
+        from hapctl.align import Aligner, estimate_clocks, make_windows
+
+        cfg = self.cfg
+        trainer = self.parts.trainer
+        results: list[EpisodeResult] = []
+        if self.tare is None:
+            self.calibrate()
+        x0, y0 = self.plant.gantry.position_mm()
+        # episode 0: uniform target (the paper); the sensor waits for this first plan
+        t_req = time.perf_counter()
+        from hapctl.model import uniform_target
+
+        if start_episode == 0:  # the paper: the first round's target is uniform
+            first = uniform_target((cfg.entropy_cells, cfg.entropy_cells))
+        else:  # resuming: plan on the restored model
+            first, _ = self.current_target(*self._recent_training([]))
+        pending = self.request_plan(first, (x0, y0, 0.0, 0.0))
+        plan = pending.result() if hasattr(pending, "result") else pending
+        self.idle_s += time.perf_counter() - t_req
+        target = first
+        k = start_episode
+        t_start = self.plant.now()
+        all_frames: list[Any] = list(self._recent.frames)
+        while self.spent_mm < cfg.budget_mm - 1e-6:
+            plan = truncate(plan, cfg.budget_mm - self.spent_mm)
+            tr = plan.traj
+            self.plant.gantry.follow(tr.t - tr.t[0], tr.x, tr.y)
+            t_end = t_start + float(tr.t[-1] - tr.t[0])
+            last_episode = self.spent_mm + plan.path_mm >= cfg.budget_mm - 1e-6
+            wall_ep = time.perf_counter()
+            aligner = Aligner(self.parts.align_config, self.clocks)
+            prime = self._recent.tail(self.plant.now() - 3.0)
+            aligner.add(commands=prime.commands, status=prime.status, tags=prime.tags)
+            ep = Streams()
+            pend_frames: list[Any] = []
+            carry: list[Any] = []
+            samples: list[Any] = []
+            loss = math.nan
+            steps = 0
+            next_plan: Any = None
+            plan_submit_t = math.nan
+            raw = self.store.raw_writer(k)
+            try:
+                while True:
+                    now = self.plant.now()
+                    if now >= t_end - 1e-9 and (next_plan is not None or last_episode):
+                        break
+                    if now >= t_end + 60.0:
+                        raise DataError("the episode overran its plan by a minute: the gantry "
+                                        "does not follow")
+                    self.plant.advance(min(cfg.chunk_s, max(t_end - now, 1e-3)))
+                    s = drain(self.plant)
+                    write_raw(raw, s)
+                    ep.extend(s)
+                    aligner.add(commands=s.commands, status=s.status, tags=s.tags)
+                    pend_frames += s.frames
+                    # window the frames old enough for the fixed-lag estimate
+                    if pend_frames and math.isfinite(aligner.newest_sensor_s):
+                        t_ok = aligner.newest_sensor_s - self.parts.align_config.lag_s
+                        t_fr = self.clocks.tactile_to_host([f.t_device_s for f in pend_frames])
+                        n_ok = int(np.searchsorted(t_fr, t_ok, side="right"))
+                        ready, pend_frames = pend_frames[:n_ok], pend_frames[n_ok:]
+                        batch = carry + ready
+                        if len(ready) and len(batch) >= 3:
+                            try:
+                                smp = make_windows(batch, aligner, self.clocks, self.tare.normalise,
+                                                   self.parts.align_config)
+                            except DataError:
+                                smp = None
+                            if smp is not None:
+                                samples.append(smp)
+                                xs, cs = smp.training()
+                                if len(xs):
+                                    trainer.add(xs, cs)
+                            carry = batch[-2:]
+                    # train for the data collected in this chunk
+                    if trainer.n_samples >= 16:
+                        info = trainer.train_for(len(s.frames) / TACTILE_HZ)
+                        steps += int(info.get("steps", 0))
+                        if math.isfinite(info.get("loss", math.nan)):
+                            loss = float(info["loss"])
+                    # plan the next episode on the model as it is now
+                    now = self.plant.now()
+                    if (next_plan is None and not last_episode
+                            and now - t_start >= cfg.plan_lead * (t_end - t_start)):
+                        xr, cr = self._recent_training(samples)
+                        target_next, _ = self.current_target(xr, cr)
+                        self.history.append((tr.t, tr.x, tr.y))
+                        plan_submit_t = now
+                        next_plan = (target_next, self.request_plan(target_next, tr.end_state()))
+                    self.progress.update(episode=k, path_mm=self.spent_mm, samples=trainer.n_samples,
+                                         train_loss=loss, phase="collecting")
+            finally:
+                raw.close()
+            self.collect_s += t_end - t_start
+            all_frames += ep.frames
+            self._recent = ep.tail(self.plant.now() - 5.0)
+            # the model's map after the episode, its metrics
+            xr, cr = self._recent_training(samples)
+            _, entropy = self.current_target(xr, cr)
+            ev = self.evaluate(entropy)
+            self.spent_mm += plan.path_mm
+            # wait for the next plan; in real time the sensor idles if it is late
+            if next_plan is not None:
+                fut = next_plan[1]
+                res = fut.result() if hasattr(fut, "result") else fut
+                if self.plant.realtime:
+                    late = max(0.0, self.plant.now() - t_end)
+                else:  # lockstep: when would it have been ready on a real-time rig?
+                    late = max(0.0, plan_submit_t + res.solve_s - t_end)
+                self.idle_s += late
+            # re-estimate the clocks on all that ran so far
+            try:
+                self.clocks = estimate_clocks(commands=ep.commands, status=ep.status, tags=ep.tags,
+                                              tactile=all_frames[-6000:],
+                                              config=self.parts.align_config)
+            except DataError:
+                pass
+            smp_all = _concat_samples(samples)
+            duty = self.collect_s / max(self.collect_s + self.idle_s, 1e-9)
+            metrics = {
+                "episode": k, "path_mm": plan.path_mm, "cum_path_mm": self.spent_mm,
+                "duration_s": float(t_end - t_start),
+                "mean_speed_mm_s": plan.path_mm / max(float(t_end - t_start), 1e-9),
+                "n_samples": int(trainer.n_samples), "episode_samples": len(smp_all["c"]),
+                "usable_samples": int(np.count_nonzero(smp_all["usable"])),
+                "plan_solve_s": plan.solve_s, "plan_iterations": plan.iterations,
+                "plan_status": plan.status, "train_steps": steps, "train_loss": loss,
+                "duty_cycle": duty, "idle_s": self.idle_s,
+                "wall_s": time.perf_counter() - wall_ep, **ev,
+                "tare_clipped_fraction": float(self.tare.clipped_fraction),
+            }
+            result = EpisodeResult(k, plan, target, entropy, smp_all, metrics,
+                                   self.clocks.to_dict(), _checkpoint_bytes(trainer))
+            self.store.save_episode(
+                k, plan=plan.arrays(), target=target, entropy=entropy, samples=smp_all,
+                checkpoint=result.checkpoint, alignment={"clocks": result.alignment,
+                                                         "tare": self.tare.to_mapping()},
+                metrics=metrics, grid_extent_mm=self.workspace)
+            results.append(result)
+            if self.on_episode is not None:
+                self.on_episode(result)
+            self.progress.update(episode=k, path_mm=self.spent_mm,
+                                 test_mse=ev.get("test_cond_mse", math.nan),
+                                 plan_s=plan.solve_s, phase="episode done")
+            self.progress.episode_done(
+                f"episode {k}: {self.spent_mm / 1000:.2f}/{cfg.budget_mm / 1000:.2f} m, "
+                f"{trainer.n_samples} samples, test cond MSE {ev.get('test_cond_mse', math.nan):.4g}, "
+                f"AUC {ev.get('salience_auc', math.nan):.3f}")
+            if next_plan is None:
+                break
+            target = next_plan[0]
+            plan = res
+            t_start = max(t_end, self.plant.now()) if self.plant.realtime else t_end
+            k += 1
+        return results
+
+    def _recent_training(self, samples: list[Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The usable samples of the current round (for the latents of the entropy map)."""
+        if samples:
+            xs = np.concatenate([s.x[s.usable] for s in samples])
+            cs = np.concatenate([s.c[s.usable] for s in samples])
+            if len(xs):
+                return xs, cs
+        n = self.parts.trainer.n_samples
+        if n == 0:
+            return None, None
+        return self.parts.trainer.data(max(0, n - 3000), n)
+
+    def close(self) -> None:
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
+
+
+def _concat_samples(samples: list[Any]) -> dict[str, np.ndarray]:
+    if not samples:
+        return {"x": np.zeros((0, 57), np.float32), "c": np.zeros((0, 2)),
+                "t_host_s": np.zeros(0), "flags": np.zeros(0, np.int64),
+                "usable": np.zeros(0, bool)}
+    return {"x": np.concatenate([s.x for s in samples]).astype(np.float32),
+            "c": np.concatenate([s.c for s in samples]),
+            "t_host_s": np.concatenate([s.t_host_s for s in samples]),
+            "flags": np.concatenate([s.flags for s in samples]),
+            "usable": np.concatenate([s.usable for s in samples])}
+
+
+def _checkpoint_bytes(trainer: Any) -> bytes:
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(trainer.state_dict(), buf)
+    return buf.getvalue()
+
+
+def summary_of(metrics: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
+    """The run summary (`--json`) from the metrics of every episode, in order."""
+    if not metrics:
+        return {"episodes": 0, "wall_s": wall_s}
+    last = metrics[-1]
+    return {
+        "episodes": len(metrics),
+        "test_mse": last.get("test_cond_mse"),
+        "test_recon_mse": last.get("test_recon_mse"),
+        "test_cond_mse_features": last.get("test_cond_mse_features"),
+        "test_mse_by_episode": [m.get("test_cond_mse") for m in metrics],
+        "path_mm_by_episode": [m["cum_path_mm"] for m in metrics],
+        "salience_auc": last.get("salience_auc"),
+        "salience_auc_by_episode": [m.get("salience_auc") for m in metrics],
+        "duty_cycle": last["duty_cycle"],
+        "path_mm": last["cum_path_mm"],
+        "samples": last["n_samples"],
+        "plan_solve_s_by_episode": [m["plan_solve_s"] for m in metrics],
+        "mean_speed_mm_s": float(np.mean([m["mean_speed_mm_s"] for m in metrics])),
+        "wall_s": wall_s,
+    }
+
+
+__all__ = ["Components", "EpisodeResult", "Explorer", "Streams", "asdict", "summary_of"]

@@ -1,0 +1,215 @@
+"""A whole run: configuration, the plant, the store, the explorer, the summary.
+
+`RunConfig` is the effective configuration of a run, one table per part; `load_run_config`
+reads it from TOML (every field checked by name). `run_sim` runs a strategy on the lockstep
+simulator; `run_on_rig` on rig drivers (physical gantry or `hapctl sim serve`).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hapctl.config import from_mapping, load_toml, to_mapping
+from hapctl.errors import ConfigError
+from hapctl.loop.config import LoopConfig
+from hapctl.loop.progress import Progress
+
+
+def _default_model() -> Any:
+    from hapctl.model.config import ModelConfig
+
+    return ModelConfig()
+
+
+def _default_align() -> Any:
+    from hapctl.align.config import AlignConfig
+
+    return AlignConfig()
+
+
+def _default_world() -> Any:
+    from sim.world import WorldConfig
+
+    return WorldConfig()
+
+
+def _default_planner() -> Any:
+    from opt.planner import PlannerConfig
+
+    return PlannerConfig()
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The effective configuration of a run: `[loop]`, `[model]`, `[align]`, `[planner]` and, in
+    simulation, `[sim]` (the World's physics, sensor, camera and clocks)."""
+
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    model: Any = field(default_factory=_default_model)
+    align: Any = field(default_factory=_default_align)
+    planner: Any = field(default_factory=_default_planner)
+    sim: Any = field(default_factory=_default_world)
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {name: to_mapping(getattr(self, name)) for name in ("loop", "model", "align",
+                                                                   "planner", "sim")}
+
+
+def run_config_from_mapping(data: dict[str, Any]) -> RunConfig:
+    """Build a RunConfig from TOML tables, naming any unknown table or field."""
+    from hapctl.align.config import AlignConfig
+    from hapctl.model.config import ModelConfig
+    from opt.planner import PlannerConfig
+    from sim.world import WorldConfig
+
+    kinds = {"loop": LoopConfig, "model": ModelConfig, "align": AlignConfig,
+             "planner": PlannerConfig, "sim": WorldConfig}
+    unknown = sorted(set(data) - set(kinds))
+    if unknown:
+        raise ConfigError(f"unknown config table [{unknown[0]}] (known: {', '.join(kinds)})")
+    parts: dict[str, Any] = {}
+    for name, cls in kinds.items():
+        table = data.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{name}] must be a table")
+        try:
+            parts[name] = from_mapping(cls, table, name)
+        except ConfigError:
+            raise
+        except (TypeError, ValueError) as exc:  # the parts' own validation errors
+            raise ConfigError(f"[{name}] {exc}") from exc
+    return RunConfig(**parts)
+
+
+def load_run_config(path: str | Path | None, **loop_overrides: Any) -> RunConfig:
+    """The configuration from a TOML file (or the defaults), with `[loop]` fields overridden."""
+    data = load_toml(path) if path is not None else {}
+    cfg = run_config_from_mapping(data)
+    overrides = {k: v for k, v in loop_overrides.items() if v is not None}
+    if overrides:
+        try:
+            cfg = replace(cfg, loop=replace(cfg.loop, **overrides))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(str(exc)) from exc
+    return cfg
+
+
+def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any = None) -> Any:
+    from opt.limits import Limits
+
+    vmax, amax = 120.0, 500.0
+    if world_or_gantry is not None:
+        lim = world_or_gantry.limits
+        vmax, amax = min(lim.vmax_mm_s), min(lim.amax_mm_s2)
+    return Limits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace=workspace)
+
+
+def _restore(explorer: Any, store_run: Any, last: int) -> int:
+    """Put the trainer, tare, clocks, history and budget back to the end of episode `last`."""
+    import torch
+
+    from hapctl.align import ClockEstimates
+    from rig.biotac import Tare
+
+    ep = store_run.episodes[last]
+    state = torch.load(io.BytesIO(ep.checkpoint), map_location="cpu", weights_only=True)
+    explorer.parts.trainer.load_state_dict(state, where=f"episode {last} checkpoint")
+    for e in store_run.episodes[: last + 1]:
+        s = e.samples
+        if len(s["c"]):
+            usable = s["usable"] if "usable" in s else (s["flags"] == 0)
+            if np.any(usable):
+                explorer.parts.trainer.add(s["x"][usable], s["c"][usable])
+        explorer.history.append((e.plan["t_s"], e.plan["x_mm"], e.plan["y_mm"]))
+    align = ep.alignment
+    explorer.tare = Tare.from_mapping(align["tare"])
+    explorer.clocks = ClockEstimates.from_dict(align["clocks"])
+    m = ep.metrics
+    explorer.spent_mm = float(m["cum_path_mm"])
+    explorer.idle_s = float(m.get("idle_s", 0.0))
+    explorer.collect_s = float(sum(e.metrics.get("duration_s", 0.0) for e in store_run.episodes[: last + 1]))
+    return last + 1
+
+
+def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resume: bool = False,
+            overwrite: bool = False, quiet: bool = False) -> dict[str, Any]:
+    """Run `cfg.loop.strategy` on the lockstep simulator over `scene_spec`; returns the summary."""
+    from hapctl.loop.engine import Components, Explorer, grid_axes, summary_of
+    from hapctl.loop.plants import SimPlant
+    from hapctl.loop.testset import cached_sim_testset
+    from hapctl.model.train import OnlineTrainer
+    from hapctl.runs import RunStore
+    from sim.scenes import load_scene
+
+    wall0 = time.perf_counter()
+    lc = cfg.loop
+    scene = _load_scene(load_scene, scene_spec)
+    workspace = tuple(float(v) for v in scene.workspace_mm)
+    cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace))
+    fmap = scene.feature_map()
+    scene_arrays = {"height_mm": scene.height_mm, "material": scene.material,
+                    "features": fmap.salient(0.0)}
+    scene_meta = {"name": scene.name, "cell_mm": scene.cell_mm, "origin_mm": list(scene.origin_mm),
+                  "token_mm": list(scene.token_mm), "workspace_mm": list(workspace),
+                  "source": str(scene.source)}
+    if resume:
+        store, last = RunStore.resume(out_dir)
+    else:
+        store = RunStore.create(out_dir, cfg.to_mapping(), scene_arrays, scene_meta,
+                                overwrite=overwrite, strategy=lc.strategy, seed=lc.seed,
+                                scene_name=scene.name)
+        last = -1
+    plant = SimPlant.create(scene, cfg.sim, seed=lc.seed)
+    progress = Progress(quiet=quiet)
+    progress.state.strategy = lc.strategy
+    progress.state.budget_mm = lc.budget_mm
+    explorer = None
+    try:
+        progress.update(phase="test set")
+        testset = cached_sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
+                                     lc.feature_radius_mm)
+        xs, ys = grid_axes(workspace, lc.entropy_cells)  # type: ignore[arg-type]
+        gx, gy = np.meshgrid(xs, ys)
+        features = fmap.sample(gx, gy, "salient", radius_mm=lc.feature_radius_mm)
+        limits = _limits(workspace, plant.gantry)  # type: ignore[arg-type]
+        trainer = OnlineTrainer(cfg.model, seed=lc.seed)
+        parts = Components(trainer, cfg.align, limits, cfg.planner, features, testset)
+        explorer = Explorer(plant, lc, parts, store, progress)
+        start = 0
+        if last >= 0:
+            start = _restore(explorer, store.run(), last)
+            if explorer.spent_mm >= lc.budget_mm - 1e-6:
+                summary = store.run().summary or {}
+                return dict(summary)
+        with progress:
+            results = explorer.run(start_episode=start)
+        run = store.run()
+        summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0)
+        summary.update({"strategy": lc.strategy, "scene": scene.name, "seed": lc.seed,
+                        "budget_mm": lc.budget_mm, "run_dir": str(Path(out_dir)),
+                        "episodes_this_session": len(results)})
+        store.write_summary(summary)
+        return summary
+    finally:
+        if explorer is not None:
+            explorer.close()
+        plant.close()
+        store.close()
+
+
+def _load_scene(loader: Any, spec: str | Path) -> Any:
+    try:
+        return loader(spec)
+    except (ValueError, OSError) as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def finite_or_none(v: Any) -> Any:
+    return v if not (isinstance(v, float) and not math.isfinite(v)) else None
