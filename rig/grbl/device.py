@@ -412,11 +412,7 @@ class Grbl:
 
         transport = SerialTransport(port, baudrate)
         dev = cls(transport, config, port_name=port)
-        try:
-            dev.connect()
-        except BaseException:
-            dev.close()
-            raise
+        dev.connect()
         return dev
 
     def __enter__(self) -> Grbl:
@@ -432,7 +428,15 @@ class Grbl:
             self.close()
 
     def connect(self) -> None:
-        """Reset handling, firmware check, `$$` -> limits, first status, start polling."""
+        """Reset handling, firmware check, `$$` -> limits, first status, start polling.
+        On failure the threads are stopped and the transport closed before the error is raised."""
+        try:
+            self._connect()
+        except BaseException:
+            self.close()
+            raise
+
+    def _connect(self) -> None:
         cfg = self.config
         self._reader = threading.Thread(target=self._read_loop, name="grbl-reader", daemon=True)
         self._reader.start()
@@ -499,6 +503,9 @@ class Grbl:
                 self._await(p)
                 return
             except _ResetWhileWaiting:
+                # the line may have reached the controller after its reset: its `ok` can still
+                # come. Let it arrive while nothing is pending (it is dropped), then sync again.
+                time.sleep(0.2)
                 continue
         raise GrblProtocolError("the controller keeps resetting while connecting")
 

@@ -77,6 +77,8 @@ def test_tracker_keeps_its_observations_when_the_camera_freezes() -> None:
     tracker = TagTracker(cam, H, tag_id=5)
     try:
         time.sleep(0.4)
+        devices.check_poses(tracker)  # drains what it has: the PoseSource contract
+        time.sleep(0.3)
         srv.freeze = "stop"
         obs = []
         with pytest.raises(CameraFrozen):

@@ -83,7 +83,7 @@ def test_follow_end_to_end(traj, tmp_path, capsys) -> None:
         out = capsys.readouterr().out
         assert code == 0, out
         s = last_json(out)
-        assert s["segments"] == pytest.approx(40, abs=1) and s["status_reports"] >= 30
+        assert 40 <= s["segments"] <= 2.0 / 0.015 + 1 and s["status_reports"] >= 30  # 15..50 ms each
         assert s["tracking"]["rms_at_lag_mm"] < 0.5
         assert s["final_position_mm"] == pytest.approx([100.0, 50.0], abs=0.01)
         # the move to the start came first, at the safe feed
