@@ -6,9 +6,10 @@ logic sends due jog segments, the planner moves the carriage, and `World.step` s
 contact at the new carriage position. The devices satisfy `hapctl.devices`' protocols
 structurally (this package does not import hapctl):
 
-- `SimGantry` (Gantry): `follow(t, x, y)` cuts the planned path into short line segments (about
-  `segment_s` long, ending on path knots) with a feed each (segment length over its planned
-  duration), and streams them into the 15-block planner as the rig driver streams `$J=` jogs:
+- `SimGantry` (Gantry): `follow(t, x, y)` cuts the planned path into short line segments with
+  `opt.segments.plan_segments`, as the rig's GRBL driver does (at most `segment_s` long, shorter
+  where the path turns so that GRBL's junction deviation does not slow the carriage below the
+  plan), with a feed each (segment length over its planned duration), and streams them into the 15-block planner as the rig driver streams `$J=` jogs:
   a segment is sent when fewer than `max_queued_blocks` are queued or in flight and its planned
   start is at most `lead_s` away (the rig driver's defaults: 8 blocks, 0.25 s), and reaches the
   planner `command_latency_s` later (the serial link). Each sent segment
@@ -39,6 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from opt.segments import plan_segments
 from sim.motion import MotionLimits, Planner
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -146,6 +148,7 @@ class GantryConfig:
     amax_mm_s2: tuple[float, float] = (500.0, 500.0)  # per axis ($120/$121)
     junction_deviation_mm: float = 0.010  # $11
     segment_s: float = 0.05  # planned duration of one streamed jog segment (GRBL: 25..60 ms)
+    smooth_paths: bool = True  # curvature-aware segments (opt.segments), as the rig driver streams
     lead_s: float = 0.25  # a segment is sent at most this long before its planned start (rig: lookahead_s)
     max_queued_blocks: int = 8  # never more jog blocks queued or in flight (rig: max_queued_blocks)
     command_latency_s: float = 0.002  # host send to planner (serial link and parsing)
@@ -241,19 +244,15 @@ class SimGantry:
             raise SimDeviceError(f"follow: the path starts at ({x[0]:.2f}, {y[0]:.2f}) mm, {d0:.2f} mm from the machine's position ({sx:.2f}, {sy:.2f})")
         now = self._rig.time_s
         t0 = max(now, self._plan_end_s) if self.busy() else now
-        seg = self.config.segment_s
-        last = 0
+        cfg = self.config
+        segs = plan_segments(t, x, y, cfg.segment_s, smooth=cfg.smooth_paths,
+                             junction_accel_mm_s2=min(cfg.amax_mm_s2),
+                             junction_deviation_mm=cfg.junction_deviation_mm,
+                             workspace_mm=self._limits.workspace_mm)
         px, py = sx, sy
-        for i in range(1, len(t)):
-            if t[i] - t[last] < seg - 1e-12 and i != len(t) - 1:
-                continue
-            duration = float(t[i] - t[last])
-            dist = math.hypot(x[i] - px, y[i] - py)
-            if dist > 1e-6:
-                feed = dist / duration * 60.0
-                self._segments.append((float(x[i]), float(y[i]), feed, t0 + float(t[last]), t0 + float(t[i])))
-                px, py = float(x[i]), float(y[i])
-            last = i
+        for t_a, t_b, xe, ye, feed in segs:
+            self._segments.append((xe, ye, feed, t0 + t_a, t0 + t_b))
+            px, py = xe, ye
         self._target = (px, py)
         self._plan_end_s = t0 + float(t[-1])
 

@@ -252,6 +252,10 @@ class Explorer:
         while self.spent_mm < cfg.budget_mm - 1e-6:
             plan = truncate(plan, cfg.budget_mm - self.spent_mm)
             tr = plan.traj
+            if self.plant.realtime:  # a rig driver follows one path at a time
+                while self.plant.gantry.busy():
+                    self.plant.advance(0.02)
+                t_start = self.plant.now()
             self.plant.gantry.follow(tr.t - tr.t[0], tr.x, tr.y)
             t_end = t_start + float(tr.t[-1] - tr.t[0])
             last_episode = self.spent_mm + plan.path_mm >= cfg.budget_mm - 1e-6
@@ -282,6 +286,8 @@ class Explorer:
                     ep.extend(s)
                     aligner.add(commands=s.commands, status=s.status, tags=s.tags)
                     pend_frames += s.frames
+                    all_frames += s.frames
+                    self._refit_tactile_clock(all_frames)
                     # window the frames old enough for the fixed-lag estimate
                     if pend_frames and math.isfinite(aligner.newest_sensor_s):
                         t_ok = aligner.newest_sensor_s - self.parts.align_config.lag_s
@@ -321,7 +327,6 @@ class Explorer:
             finally:
                 raw.close()
             self.collect_s += t_end - t_start
-            all_frames += ep.frames
             self._recent = ep.tail(self.plant.now() - 5.0)
             # the model's map after the episode, its metrics
             xr, cr = self._recent_training(samples)
@@ -382,6 +387,25 @@ class Explorer:
             t_start = max(t_end, self.plant.now()) if self.plant.realtime else t_end
             k += 1
         return results
+
+    def _refit_tactile_clock(self, frames: list[Any], span_s: float = 60.0) -> None:
+        """Fit the BioTac clock to the frames of the last `span_s` (a few seconds at rest say
+        little about drift; the fit sharpens as the run goes on)."""
+        from dataclasses import replace
+
+        from hapctl.align import estimate_clocks
+
+        n = int(span_s * TACTILE_HZ)
+        try:
+            tac = estimate_clocks(tactile=frames[-n:], config=self.parts.align_config)
+        except DataError:
+            return
+        if tac.tactile_source == "fit":
+            self.clocks = replace(
+                self.clocks, tactile_offset_s=tac.tactile_offset_s,
+                tactile_drift_ppm=tac.tactile_drift_ppm, tactile_ref_host_s=tac.tactile_ref_host_s,
+                tactile_source=tac.tactile_source, tactile_delay_median_s=tac.tactile_delay_median_s,
+                tactile_frames=tac.tactile_frames)
 
     def _recent_training(self, samples: list[Any]) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The usable samples of the current round (for the latents of the entropy map)."""

@@ -48,17 +48,18 @@ class Plan:
 
 
 def truncate(plan: Plan, length_mm: float) -> Plan:
-    """The plan cut where its path reaches `length_mm` (the last episode of a budget)."""
+    """The plan cut where its path reaches `length_mm` (the last episode of a budget); the
+    last sample is interpolated on its segment so that the cut path is exactly that long."""
     tr = plan.traj
     seg = np.hypot(np.diff(tr.x), np.diff(tr.y))
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     if cum[-1] <= length_mm:
         return plan
-    n = int(np.searchsorted(cum, length_mm, side="left")) + 1
-    n = max(2, min(n, len(cum)))
-    cls = type(tr)
-    cut = cls(tr.t[:n], tr.x[:n], tr.y[:n], tr.vx[:n], tr.vy[:n], tr.ax[:n], tr.ay[:n])
-    return Plan(cut, plan.solve_s, plan.iterations, plan.status, dict(plan.metrics))
+    i = max(1, int(np.searchsorted(cum, length_mm, side="left")))  # cum[i-1] < L <= cum[i]
+    f = (length_mm - cum[i - 1]) / max(seg[i - 1], 1e-12)
+    cols = [np.append(a[:i], a[i - 1] + f * (a[i] - a[i - 1]))
+            for a in (tr.t, tr.x, tr.y, tr.vx, tr.vy, tr.ax, tr.ay)]
+    return Plan(type(tr)(*cols), plan.solve_s, plan.iterations, plan.status, dict(plan.metrics))
 
 
 def baseline_plan(kind: str, path_mm: float, limits: Any, start_mm: tuple[float, float],

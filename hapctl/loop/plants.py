@@ -94,11 +94,25 @@ class RigPlant:
     name: str = "rig"
     realtime: bool = True
 
+    def __post_init__(self) -> None:
+        self._deadline = time.monotonic()
+
     def now(self) -> float:
         return time.monotonic()
 
     def advance(self, dt_s: float) -> None:
-        time.sleep(max(0.0, dt_s))
+        """Wait until `dt_s` after the previous deadline (work done since then counts), and
+        raise the first fault a driver thread has recorded."""
+        self._deadline = max(self._deadline + dt_s, time.monotonic())
+        while True:
+            for dev in (self.gantry, self.tactile, self.poses):
+                fault = getattr(dev, "fault", None)
+                if fault is not None:
+                    raise fault
+            left = self._deadline - time.monotonic()
+            if left <= 0:
+                return
+            time.sleep(min(left, 0.02))
 
     def close(self) -> None:
         for dev in (self.gantry, self.tactile, self.poses):

@@ -29,9 +29,17 @@ def _default_model() -> Any:
 
 
 def _default_align() -> Any:
+    """The alignment the loop uses: status reports and camera tags, not the jog commands.
+
+    GRBL does not execute streamed jog segments on the plan's schedule (it slows at junctions
+    and to keep a stop within its 15-block lookahead): on a 30 s ergodic plan the simulated
+    controller was 7 mm rms from the commanded targets at the best single delay, so commands
+    at their due times would pull the estimate off (measured: 2-9 mm rms at the sample times,
+    against 0.1 mm without them). The status lag is GRBL's on a 115200-baud link: a ~70-byte
+    report takes 6 ms on the wire, plus the USB-serial adapter's few ms and the poll phase."""
     from hapctl.align.config import AlignConfig
 
-    return AlignConfig()
+    return AlignConfig(use_commands=False, status_lag_s=0.015)
 
 
 def _default_world() -> Any:
@@ -74,18 +82,31 @@ def run_config_from_mapping(data: dict[str, Any]) -> RunConfig:
     unknown = sorted(set(data) - set(kinds))
     if unknown:
         raise ConfigError(f"unknown config table [{unknown[0]}] (known: {', '.join(kinds)})")
+    defaults = RunConfig()
     parts: dict[str, Any] = {}
     for name, cls in kinds.items():
         table = data.get(name, {})
         if not isinstance(table, dict):
             raise ConfigError(f"[{name}] must be a table")
         try:
-            parts[name] = from_mapping(cls, table, name)
+            parts[name] = from_mapping(cls, _merged(to_mapping(getattr(defaults, name)), table), name)
         except ConfigError:
             raise
         except (TypeError, ValueError) as exc:  # the parts' own validation errors
             raise ConfigError(f"[{name}] {exc}") from exc
     return RunConfig(**parts)
+
+
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`base` with the values of `over`, tables merged recursively; unknown keys are kept so
+    that from_mapping names them."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def load_run_config(path: str | Path | None, **loop_overrides: Any) -> RunConfig:

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from opt.segments import plan_segments
 from rig.grbl import protocol as P
 from rig.grbl.errors import (
     GrblAlarm,
@@ -254,87 +255,6 @@ def tracking_stats(
         rms_at_lag_mm=float(rms[best]),
         duration_s=float(duration),
     )
-
-
-def plan_segments(
-    t_s: np.ndarray,
-    x_mm: np.ndarray,
-    y_mm: np.ndarray,
-    segment_s: float,
-    min_step_mm: float = 0.002,
-    *,
-    smooth: bool = False,
-    min_segment_s: float = 0.015,
-    junction_accel_mm_s2: float | None = None,
-    junction_deviation_mm: float | None = None,
-    workspace_mm: tuple[float, float, float, float] | None = None,
-    safety: float = 0.5,
-) -> list[tuple[float, float, float, float, float]]:
-    """Cut a path into jog segments: (t_start, t_end, x_end, y_end, feed_mm_min).
-
-    Plain: segments of `segment_s` along the piecewise-linear path. With `smooth`, the knots are
-    joined by a cubic spline (clipped to the workspace) and, given GRBL's junction acceleration
-    and deviation ($120/$121, $11), each segment is kept short enough that the corner between two
-    segments does not force GRBL below the planned speed: GRBL limits a junction of deflection
-    phi to v^2 = 8 a delta / phi^2 (small angles), and a segment of duration d on a path with
-    normal acceleration a_n turns by phi = a_n d / v, so d <= sqrt(8 a delta) / a_n (times
-    `safety`), and never below `min_segment_s` (GRBL parses a block in a few ms).
-    Segments too short for GRBL's resolution are merged into the next; the feed of each is its
-    length over its duration, at least GRBL's minimum of 1 mm/min."""
-    t = np.asarray(t_s, dtype=float) - float(t_s[0])
-    x = np.asarray(x_mm, dtype=float)
-    y = np.asarray(y_mm, dtype=float)
-    total = float(t[-1])
-    if smooth and t.size >= 3:
-        from scipy.interpolate import CubicSpline
-
-        dt_f = min(0.005, segment_s / 4)
-        tf = np.append(np.arange(0.0, total, dt_f), total)
-        xf = CubicSpline(t, x)(tf)
-        yf = CubicSpline(t, y)(tf)
-        if workspace_mm is not None:
-            xf = np.clip(xf, workspace_mm[0], workspace_mm[2])
-            yf = np.clip(yf, workspace_mm[1], workspace_mm[3])
-        dur = np.full(tf.size, float(segment_s))
-        if junction_accel_mm_s2 and junction_deviation_mm and junction_deviation_mm > 0:
-            vx, vy = np.gradient(xf, tf), np.gradient(yf, tf)
-            ax, ay = np.gradient(vx, tf), np.gradient(vy, tf)
-            speed = np.hypot(vx, vy)
-            a_n = np.abs(vx * ay - vy * ax) / np.maximum(speed, 1e-9)
-            a_n[speed < 1e-6] = 0.0
-            limit = safety * math.sqrt(8.0 * junction_accel_mm_s2 * junction_deviation_mm)
-            with np.errstate(divide="ignore"):
-                dur = np.clip(np.where(a_n > 0, limit / a_n, np.inf), min_segment_s, segment_s)
-        cuts = [0]
-        i, last = 0, tf.size - 1
-        while i < last:
-            j = i + 1
-            d_min = min(dur[i], dur[j])
-            while j < last and tf[j + 1] - tf[i] <= min(d_min, dur[j + 1]) + 1e-12:
-                j += 1
-                d_min = min(d_min, dur[j])
-            cuts.append(j)
-            i = j
-        tk, xk, yk = tf[cuts], xf[cuts], yf[cuts]
-    else:
-        n = max(1, math.ceil(total / segment_s - 1e-9))
-        tk = np.linspace(0.0, total, n + 1)
-        xk = np.interp(tk, t, x)
-        yk = np.interp(tk, t, y)
-    segs: list[tuple[float, float, float, float, float]] = []
-    t_start, x0, y0 = 0.0, float(xk[0]), float(yk[0])
-    n = tk.size - 1
-    for i in range(1, n + 1):
-        d = math.hypot(xk[i] - x0, yk[i] - y0)
-        if d < min_step_mm and i < n:
-            continue
-        if d < min_step_mm:  # a final stretch at rest: nothing to send
-            break
-        dt = float(tk[i]) - t_start
-        feed = max(1.0, d / dt * 60.0)
-        segs.append((t_start, float(tk[i]), float(xk[i]), float(yk[i]), feed))
-        t_start, x0, y0 = float(tk[i]), float(xk[i]), float(yk[i])
-    return segs
 
 
 class Grbl:

@@ -1,5 +1,5 @@
-"""The direction of dependencies (CONVENTIONS.md): opt, sim and rig import nothing of ours but
-themselves, and `import opt` / `import rig` / `import sim` stay cheap (no torch, pybullet, serial)."""
+"""The direction of dependencies (CONVENTIONS.md): opt imports nothing of ours; sim and rig, peers,
+import only themselves and opt's pure numerics (the jog segmentation they share); and `import opt` / `import rig` / `import sim` stay cheap (no torch, pybullet, serial)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 OURS = {"hapctl", "sim", "rig", "opt"}
-ALLOWED = {"opt": {"opt"}, "sim": {"sim"}, "rig": {"rig"}, "hapctl": OURS}
+ALLOWED = {"opt": {"opt"}, "sim": {"sim", "opt"}, "rig": {"rig", "opt"}, "hapctl": OURS}
 
 
 def _imports(path: Path) -> set[str]:

@@ -13,9 +13,10 @@ from sim.scenes import load_scene
 from sim.world import World, WorldConfig
 
 
-def make_rig(seed: int = 0, scene: str = "acrylic_shapes", **world_kw) -> SimRig:
+def make_rig(seed: int = 0, scene: str = "acrylic_shapes", gantry: GantryConfig | None = None,
+             **world_kw) -> SimRig:
     world = World(load_scene(scene), WorldConfig(settle_s=0.05, **world_kw), seed=seed)
-    return SimRig(world, seed=seed)
+    return SimRig(world, gantry=gantry, seed=seed)
 
 
 @pytest.fixture
@@ -42,7 +43,8 @@ def test_devices_pass_the_shared_checkers(rig: SimRig) -> None:
     assert not rig.gantry.busy()
 
 
-def test_follow_streams_segments_with_per_segment_feed(rig: SimRig) -> None:
+def test_follow_streams_segments_with_per_segment_feed() -> None:
+    rig = make_rig(gantry=GantryConfig(smooth_paths=False))  # plain segments on the knots
     x0, y0 = rig.gantry.position_mm()
     t, x, y = lissajous(x0, y0)
     t_start = rig.time_s
@@ -67,6 +69,7 @@ def test_follow_streams_segments_with_per_segment_feed(rig: SimRig) -> None:
     assert (xx[-1], yy[-1]) == pytest.approx((x[-1], y[-1]), abs=1e-6)
     dev = [np.min(np.hypot(x - a, y - b)) for a, b in zip(xx[::20], yy[::20], strict=True)]
     assert max(dev) < 1.0  # close to the planned curve at all times
+    rig.close()
 
 
 def test_speed_and_acceleration_limits_hold(rig: SimRig) -> None:
@@ -257,3 +260,30 @@ def test_frame_source_with_the_camera_on() -> None:
         assert [f.t_host_s for f in frames] == sorted(f.t_host_s for f in frames)
     finally:
         r.close()
+
+
+def _lag_behind_plan(smooth: bool) -> float:
+    """rms distance (mm) of the carriage from a curvy 120 mm/s plan at the plan's own times."""
+    from opt.limits import Limits
+    from opt.timing import time_parameterize
+
+    rig = make_rig(gantry=GantryConfig(smooth_paths=smooth))
+    try:
+        x0, y0 = rig.gantry.position_mm()
+        a = np.linspace(0, 4 * np.pi, 400)
+        pts = np.column_stack([x0 + 30 * np.sin(a), y0 + 20 * np.sin(2 * a)])
+        traj = time_parameterize(pts, Limits(workspace=rig.world.workspace_mm))
+        t0 = rig.time_s
+        rig.gantry.follow(traj.t, traj.x, traj.y)
+        rig.run_until_idle()
+        tt, xx, yy = rig.truth()
+        err = np.hypot(np.interp(t0 + traj.t, tt, xx) - traj.x, np.interp(t0 + traj.t, tt, yy) - traj.y)
+        return float(np.sqrt(np.mean(err**2)))
+    finally:
+        rig.close()
+
+
+def test_smooth_streaming_keeps_the_carriage_on_schedule() -> None:
+    """GRBL slows at corners between plain segments; curvature-aware segments keep up."""
+    smooth, plain = _lag_behind_plan(True), _lag_behind_plan(False)
+    assert smooth < 0.5 * plain, (smooth, plain)

@@ -1,0 +1,510 @@
+"""The closed loop on the rig drivers: the physical gantry, or the virtual rig of `hapctl sim serve`.
+
+The same `Explorer` as in simulation drives a `RigPlant` (rig.grbl.Grbl, rig.biotac.BiotacReader,
+rig.apriltag.TagTracker over a rig.camera.Camera with the calibration of `hapctl rig calibrate`).
+
+    rig_cfg, cfg = load_rig_run_config("rig.toml")      # [rig] plus [loop] [model] [align] [planner]
+    summary = run_on_rig(rig_cfg, cfg, "runs/bench-01")
+
+What differs from `run_sim`: there is no ground truth (no feature mask, no salience) and no
+simulated test set (`features=None`, `testset=None`); plans end at rest (the GRBL driver follows
+one path at a time, from rest); the workspace is the driver's (the token inside the machine's
+travel, or the `[rig] workspace_mm` override, which the driver refuses if it leaves the travel);
+speed and acceleration limits are the machine's `$110/$111`, `$120/$121`.
+
+Faults: a device that cannot be opened is a `DeviceOpenError` (a ConfigError naming the device
+and its port; whatever was already open is closed, gantry first). A fault of any driver during
+the run stops the machine (jog cancel, then the drivers close, gantry first), keeps every
+complete episode in the run store (`--resume` continues from the last one) and is raised as one
+`RigFault` naming the device.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from hapctl.config import check, from_mapping, load_toml, to_mapping
+from hapctl.errors import ConfigError, HapctlError
+
+OnAlarm = Literal["refuse", "unlock", "home"]
+
+
+class DeviceOpenError(ConfigError):
+    """A rig device cannot be opened or is not ready (names the device and its port)."""
+
+
+class RigFault(HapctlError, RuntimeError):
+    """A driver faulted during a run: the machine was stopped and the complete episodes kept."""
+
+    def __init__(self, device: str, exc: BaseException, message: str) -> None:
+        self.device = device
+        self.cause = exc
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The `[rig]` table: where the devices are and how to drive them."""
+
+    gantry_port: str
+    """GRBL serial port: a path (/dev/ttyACM0) or a pyserial URL (socket://host:port)."""
+    biotac_port: str
+    """BioTac bridge serial port (docs/biotac-bridge.md)."""
+    camera: str | int
+    """Camera source: a device index (0), /dev/videoN, a video file, or tcp://HOST:PORT."""
+    calibration: str
+    """Camera-to-gantry calibration file written by `hapctl rig calibrate` (relative to the
+    TOML file's directory)."""
+    tag_id: int | None = None
+    """Carriage tag id (tag36h11); None: the calibration's tag."""
+    workspace_mm: tuple[float, float, float, float] | None = None
+    """Override of the reachable rectangle x0, y0, x1, y1 (scene/work frame, mm); None: the
+    145 mm token inside the machine's travel. Must lie inside the travel."""
+    envelope_mm: tuple[float, float, float, float] | None = None
+    """Override of the soft-limit box in machine coordinates (mm); None: from $130/$131, $I."""
+    gantry_baudrate: int = 115200
+    biotac_baudrate: int = 1_000_000
+    on_alarm: OnAlarm = "refuse"
+    """A machine in the Alarm state at start: refuse, unlock ($X) or home ($H) it."""
+    safe_feed_mm_min: float = 1500.0
+    """Feed of the move into the workspace when the machine starts outside it (mm/min)."""
+    host_watchdog_s: float | None = 5.0
+    """Cancel motion when the loop has not called the gantry driver for this long while it
+    moves (s); None: off."""
+    biotac_stale_s: float = 0.5
+    """No BioTac frame for this long is a fault (s)."""
+    camera_stale_s: float = 1.0
+    """No camera frame for this long is a fault (s)."""
+    scene: str = "rig"
+    """A name for what lies on the bed (recorded in the run and its report)."""
+
+    def __post_init__(self) -> None:
+        for name in ("gantry_port", "biotac_port", "calibration"):
+            check(isinstance(getattr(self, name), str) and getattr(self, name).strip() != "",
+                  f"rig.{name}", "must be a non-empty string")
+        check(not (isinstance(self.camera, str) and not self.camera.strip()), "rig.camera",
+              "must be a device index, a path or a tcp:// URL")
+        check(not isinstance(self.camera, bool) and not (isinstance(self.camera, int) and self.camera < 0),
+              "rig.camera", "a device index must be >= 0")
+        for name in ("workspace_mm", "envelope_mm"):
+            box = getattr(self, name)
+            if box is not None:
+                check(len(box) == 4 and all(math.isfinite(v) for v in box), f"rig.{name}",
+                      "must be four finite numbers x0, y0, x1, y1")
+                check(box[2] > box[0] and box[3] > box[1], f"rig.{name}", f"is empty: {list(box)}")
+        check(self.tag_id is None or 0 <= self.tag_id <= 586, "rig.tag_id",
+              "must be a tag36h11 id, 0..586")
+        check(self.gantry_baudrate > 0, "rig.gantry_baudrate", "must be positive")
+        check(self.biotac_baudrate > 0, "rig.biotac_baudrate", "must be positive")
+        check(self.on_alarm in ("refuse", "unlock", "home"), "rig.on_alarm",
+              "must be 'refuse', 'unlock' or 'home'")
+        check(math.isfinite(self.safe_feed_mm_min) and self.safe_feed_mm_min > 0,
+              "rig.safe_feed_mm_min", "must be positive")
+        check(self.host_watchdog_s is None or self.host_watchdog_s > 0, "rig.host_watchdog_s",
+              "must be positive (or left out: off)")
+        check(self.biotac_stale_s > 0, "rig.biotac_stale_s", "must be positive")
+        check(self.camera_stale_s > 0, "rig.camera_stale_s", "must be positive")
+
+    @property
+    def camera_source(self) -> str:
+        return str(self.camera)
+
+
+REQUIRED = {
+    "gantry_port": "the GRBL serial port",
+    "biotac_port": "the BioTac bridge's serial port",
+    "camera": "the camera source",
+    "calibration": "the calibration file from `hapctl rig calibrate`",
+}
+
+
+def rig_config_from_mapping(table: Any, base_dir: str | Path | None = None) -> RigConfig:
+    """The `[rig]` table as a RigConfig; a relative calibration path is taken from `base_dir`."""
+    if not isinstance(table, dict):
+        raise ConfigError("[rig] must be a table")
+    missing = [k for k in REQUIRED if k not in table]
+    if missing:
+        k = missing[0]
+        raise ConfigError(f"[rig] lacks the field {k!r} ({REQUIRED[k]})")
+    cfg = from_mapping(RigConfig, table, "rig")
+    cal = Path(cfg.calibration).expanduser()
+    if base_dir is not None and not cal.is_absolute():
+        cal = Path(base_dir) / cal
+    return replace(cfg, calibration=str(cal))
+
+
+def load_rig_run_config(path: str | Path, **loop_overrides: Any) -> tuple[RigConfig, Any]:
+    """`[rig]` and the run's other tables from one TOML file, `[loop]` fields overridden."""
+    from hapctl.loop.run import run_config_from_mapping
+
+    p = Path(path)
+    data = load_toml(p)
+    if "rig" not in data:
+        raise ConfigError(f"{p}: no [rig] table (needs {', '.join(REQUIRED)})")
+    rig = rig_config_from_mapping(data.pop("rig"), base_dir=p.parent)
+    cfg = run_config_from_mapping(data)
+    overrides = {k: v for k, v in loop_overrides.items() if v is not None}
+    if overrides:
+        try:
+            cfg = replace(cfg, loop=replace(cfg.loop, **overrides))
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(str(exc)) from exc
+    return rig, cfg
+
+
+# -- the devices ----------------------------------------------------------------------------
+
+
+class TrackedCamera:
+    """The carriage tag tracked on a camera's frames (a PoseSource) that owns its camera:
+    `close()` stops the tracker, then the camera; `fault` is the camera's or the tracker's."""
+
+    def __init__(self, camera: Any, tracker: Any) -> None:
+        self.camera = camera
+        self.tracker = tracker
+
+    def drain(self) -> list[Any]:
+        return self.tracker.drain()
+
+    @property
+    def fault(self) -> BaseException | None:
+        return getattr(self.camera, "fault", None) or getattr(self.tracker, "_fault", None)
+
+    @property
+    def tag_id(self) -> int:
+        return int(self.tracker.tag_id)
+
+    def close(self) -> None:
+        try:
+            self.tracker.close()
+        finally:
+            self.camera.close()
+
+
+def _close_quietly(dev: Any) -> None:
+    try:
+        dev.close()
+    except Exception:  # best effort: the device may be the one that failed
+        pass
+
+
+def stop_gantry(gantry: Any) -> None:
+    """Cancel motion (jog cancel, twice, as the driver does), best effort."""
+    try:
+        gantry.stop()
+    except Exception:  # a faulted or vanished link: the driver stopped what it could
+        pass
+
+
+def _grbl_config(rig_cfg: RigConfig) -> Any:
+    from rig.grbl import GrblConfig, GrblConfigError
+
+    try:
+        return GrblConfig(workspace_mm=rig_cfg.workspace_mm, envelope_mm=rig_cfg.envelope_mm,
+                          safe_feed_mm_min=rig_cfg.safe_feed_mm_min,
+                          host_watchdog_s=rig_cfg.host_watchdog_s)
+    except GrblConfigError as exc:
+        raise ConfigError(f"[rig] {exc}") from None
+
+
+def _open_gantry(rig_cfg: RigConfig) -> Any:
+    from rig.grbl import Grbl, GrblConfigError
+
+    port = rig_cfg.gantry_port
+    try:
+        g = Grbl.open(port, _grbl_config(rig_cfg), baudrate=rig_cfg.gantry_baudrate)
+    except GrblConfigError as exc:  # e.g. the workspace override outside the travel
+        raise DeviceOpenError(f"gantry at {port}: {exc} (see [rig] workspace_mm, envelope_mm)") from None
+    except (OSError, RuntimeError) as exc:  # TransportError, GrblFault
+        raise DeviceOpenError(f"gantry at {port}: cannot connect: {type(exc).__name__}: {exc}") from None
+    try:
+        if g.state == "Alarm":
+            if rig_cfg.on_alarm == "refuse":
+                raise DeviceOpenError(
+                    f"gantry at {port}: the machine is in the Alarm state: home it ($H), or set "
+                    "[rig] on_alarm = \"home\" or \"unlock\"")
+            if rig_cfg.on_alarm == "home":
+                g.home()
+            else:
+                g.unlock()
+    except DeviceOpenError:
+        g.close()
+        raise
+    except (OSError, RuntimeError) as exc:
+        g.close()
+        raise DeviceOpenError(f"gantry at {port}: leaving the Alarm state failed: "
+                              f"{type(exc).__name__}: {exc}") from None
+    return g
+
+
+def _open_biotac(rig_cfg: RigConfig) -> Any:
+    from rig.biotac import BiotacReader, ReaderConfig
+
+    port = rig_cfg.biotac_port
+    try:
+        return BiotacReader.open(port, ReaderConfig(stale_s=rig_cfg.biotac_stale_s),
+                                 baudrate=rig_cfg.biotac_baudrate)
+    except (OSError, RuntimeError) as exc:
+        raise DeviceOpenError(f"biotac at {port}: cannot open: {type(exc).__name__}: {exc}") from None
+
+
+def _open_camera(rig_cfg: RigConfig, calibration: Any) -> TrackedCamera:
+    from rig.apriltag import TagTracker
+    from rig.camera import Camera, CameraConfig
+
+    src = rig_cfg.camera_source
+    try:
+        cam = Camera(src, CameraConfig(stale_s=rig_cfg.camera_stale_s))
+    except (OSError, RuntimeError) as exc:
+        raise DeviceOpenError(f"camera {src}: cannot open: {type(exc).__name__}: {exc}") from None
+    tag = rig_cfg.tag_id if rig_cfg.tag_id is not None else int(calibration.tag_id)
+    try:
+        tracker = TagTracker(cam, calibration, tag_id=tag)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        cam.close()
+        raise DeviceOpenError(f"camera {src}: cannot track tag {tag}: {exc}") from None
+    return TrackedCamera(cam, tracker)
+
+
+def load_calibration(rig_cfg: RigConfig) -> Any:
+    from rig.calibration import Calibration, CalibrationFileError
+
+    try:
+        cal = Calibration.load(rig_cfg.calibration)
+    except CalibrationFileError as exc:
+        raise ConfigError(f"[rig] calibration: {exc}") from None
+    if not cal.ok:
+        raise ConfigError(f"[rig] calibration {rig_cfg.calibration}: residual {cal.rms_mm:.3f} mm "
+                          f"RMS is over its threshold {cal.threshold_mm:.3f} mm: calibrate again")
+    return cal
+
+
+def open_rig_plant(rig_cfg: RigConfig, calibration: Any = None) -> Any:
+    """Open the gantry, the BioTac reader and the camera with its tag tracker as a `RigPlant`.
+
+    The calibration (loaded from `rig_cfg.calibration` when not given) is checked before any
+    port is opened. On any failure whatever was opened is closed, gantry first, and a
+    DeviceOpenError names the device."""
+    from hapctl.loop.plants import RigPlant
+
+    cal = calibration if calibration is not None else load_calibration(rig_cfg)
+    opened: list[Any] = []
+    try:
+        opened.append(_open_gantry(rig_cfg))
+        opened.append(_open_biotac(rig_cfg))
+        opened.append(_open_camera(rig_cfg, cal))
+    except BaseException:
+        if opened:
+            stop_gantry(opened[0])
+        for dev in opened:  # gantry first
+            _close_quietly(dev)
+        raise
+    gantry, tactile, poses = opened
+    return RigPlant(gantry, tactile, poses)
+
+
+def close_rig_plant(plant: Any) -> None:
+    """Stop the machine, then close the drivers, gantry first."""
+    stop_gantry(plant.gantry)
+    plant.close()
+
+
+# -- a run ----------------------------------------------------------------------------------
+
+
+def _device_of(exc: BaseException) -> str:
+    """Which device an exception came from, by the drivers' exception types."""
+    from rig.biotac import BridgeError
+    from rig.camera import CameraError
+    from rig.grbl import GrblFault, PathError, WorkspaceError
+
+    if isinstance(exc, GrblFault | PathError | WorkspaceError):
+        return "gantry"
+    if isinstance(exc, BridgeError):
+        return "biotac"
+    if isinstance(exc, CameraError):
+        return "camera"
+    return "rig"
+
+
+def _driver_errors() -> tuple[type[BaseException], ...]:
+    from rig.biotac import BridgeError
+    from rig.camera import CameraError
+    from rig.grbl import GrblFault, PathError, WorkspaceError
+    from rig.transport import TransportError
+
+    return (GrblFault, PathError, WorkspaceError, BridgeError, CameraError, TransportError,
+            ConnectionError)
+
+
+def settle(plant: Any, seconds: float = 0.5) -> None:
+    """Let the streams run for `seconds` and drop what they delivered: what a port held from
+    before it was opened, and frames stamped late while the process was starting up."""
+    from hapctl.loop.engine import drain
+
+    drain(plant)
+    plant.advance(seconds)
+    drain(plant)
+
+
+def _into_workspace(gantry: Any, workspace: tuple[float, float, float, float], margin_mm: float = 1.0) -> None:
+    """Move the carriage into the workspace (straight, at the safe feed) if it is outside it."""
+    x, y = gantry.position_mm()
+    x0, y0, x1, y1 = workspace
+    xi = min(max(x, x0 + margin_mm), x1 - margin_mm)
+    yi = min(max(y, y0 + margin_mm), y1 - margin_mm)
+    if (xi, yi) != (x, y) and not (x0 <= x <= x1 and y0 <= y <= y1):
+        gantry.move_to(xi, yi)
+        gantry.wait(120.0)
+
+
+def run_on_rig(rig_cfg: RigConfig, cfg: Any, out_dir: str | Path, *, resume: bool = False,
+               overwrite: bool = False, quiet: bool = False) -> dict[str, Any]:
+    """Run `cfg.loop.strategy` on the rig drivers and store it in `out_dir`; returns the summary.
+
+    `cfg` is a `hapctl.loop.run.RunConfig` (its `[sim]` table is not used). Bad input (config,
+    calibration, a device that cannot be opened, a run directory that cannot be written) raises
+    a ConfigError before anything moves; a driver fault during the run raises RigFault after
+    the machine was stopped, with the complete episodes saved."""
+    # the heavy imports (torch, casadi's wrappers) before any driver thread runs: an import
+    # holds the interpreter for seconds, and a starved reader stamps its frames late
+    import importlib
+
+    for name in ("torch", "hapctl.model.train", "hapctl.align", "hapctl.loop.engine", "opt.limits",
+                 "opt.planner", "hapctl.runs"):
+        importlib.import_module(name)
+    from hapctl.runs import RunStore
+
+    cal = load_calibration(rig_cfg)
+    out = Path(out_dir)
+    store = None
+    last = -1
+    if resume:
+        store, last = RunStore.resume(out)
+    elif not overwrite and out.is_dir() and any(out.iterdir()):  # before any port is opened
+        raise ConfigError(f"run directory {out} exists (give --overwrite to replace it, or "
+                          "--resume to continue it)")
+    try:
+        plant = open_rig_plant(rig_cfg, cal)
+    except BaseException:
+        if store is not None:
+            store.close()
+        raise
+    holder = {"store": store}
+    try:
+        return _run_session(plant, rig_cfg, cfg, cal, out, holder, last, overwrite, quiet)
+    except _driver_errors() as exc:
+        raise _as_fault(exc, holder["store"] is not None, out) from exc
+
+
+def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
+                 holder: dict[str, Any], last: int, overwrite: bool, quiet: bool) -> dict[str, Any]:
+    """The run on an open plant; whatever happens, the machine stops and every driver, the
+    planner process and the store are closed (gantry first)."""
+    from hapctl.loop.engine import Components, Explorer, summary_of
+    from hapctl.loop.progress import Progress
+    from hapctl.loop.run import _restore
+    from hapctl.model.train import OnlineTrainer
+    from hapctl.runs import RunStore
+    from opt.limits import Limits
+
+    wall0 = time.perf_counter()
+    lc = cfg.loop
+    explorer = None
+    progress = Progress(quiet=quiet)
+    try:
+        g = plant.gantry
+        lim = g.limits
+        wx0, wy0, wx1, wy1 = (float(v) for v in lim.workspace_mm)
+        workspace = (wx0, wy0, wx1, wy1)
+        cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace),
+                      planner=replace(cfg.planner, end_at_rest=True))
+        if holder["store"] is None:
+            config = {k: v for k, v in cfg.to_mapping().items() if k != "sim"}
+            config["rig"] = to_mapping(rig_cfg)
+            meta = {"name": rig_cfg.scene, "workspace_mm": list(workspace), "plant": "rig",
+                    "gantry": {"port": rig_cfg.gantry_port, "firmware": g.firmware,
+                               "vmax_mm_s": list(lim.vmax_mm_s), "amax_mm_s2": list(lim.amax_mm_s2),
+                               "envelope_mm": list(g.envelope_mm)},
+                    "biotac": {"port": rig_cfg.biotac_port},
+                    "camera": {"source": rig_cfg.camera_source, "tag_id": plant.poses.tag_id},
+                    "calibration": {"file": rig_cfg.calibration, "created": cal.created,
+                                    "rms_mm": cal.rms_mm}}
+            holder["store"] = RunStore.create(out, config, {}, meta, overwrite=overwrite,
+                                              strategy=lc.strategy, seed=lc.seed,
+                                              scene_name=rig_cfg.scene)
+        store = holder["store"]
+        _into_workspace(g, workspace)
+        limits = Limits(vmax_mm_s=min(lim.vmax_mm_s), amax_mm_s2=min(lim.amax_mm_s2),
+                        workspace=workspace)
+        trainer = OnlineTrainer(cfg.model, seed=lc.seed)
+        parts = Components(trainer, cfg.align, limits, cfg.planner, features=None, testset=None)
+        progress.state.strategy = lc.strategy
+        progress.state.budget_mm = lc.budget_mm
+        explorer = Explorer(plant, lc, parts, store, progress)
+        settle(plant)
+        start = 0
+        if last >= 0:
+            start = _restore(explorer, store.run(), last)
+            if explorer.spent_mm >= lc.budget_mm - 1e-6:
+                return dict(store.run().summary or {})
+        store.log(f"rig run: gantry {rig_cfg.gantry_port} (GRBL {g.firmware}), biotac "
+                  f"{rig_cfg.biotac_port}, camera {rig_cfg.camera_source} (tag "
+                  f"{plant.poses.tag_id}), workspace {list(workspace)} mm, from episode {start}")
+        with progress:
+            results = explorer.run(start_episode=start)
+        g.wait(30.0)  # the end of the last path
+        run = store.run()
+        summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0)
+        summary.update({"strategy": lc.strategy, "scene": rig_cfg.scene, "seed": lc.seed,
+                        "budget_mm": lc.budget_mm, "run_dir": str(out),
+                        "episodes_this_session": len(results), "plant": "rig",
+                        "final_state": g.state, "final_position_mm": list(g.position_mm())})
+        store.write_summary(summary)
+        return summary
+    except BaseException as exc:
+        if holder["store"] is not None:
+            try:
+                holder["store"].log(f"stopped by {type(exc).__name__}: {exc}")
+            except Exception:
+                pass
+        raise
+    finally:
+        close_rig_plant(plant)  # the machine stops first, whatever happened
+        if explorer is not None:
+            explorer.close()
+        if holder["store"] is not None:
+            holder["store"].close()
+
+
+def _as_fault(exc: BaseException, have_store: bool, out_dir: str | Path) -> RigFault:
+    device = _device_of(exc)
+    n = 0
+    if have_store:
+        try:
+            from hapctl.runs import load
+
+            n = len(load(out_dir).episodes)
+        except Exception:
+            n = 0
+    msg = (f"{device}: {type(exc).__name__}: {exc}; the machine was stopped; {n} complete "
+           f"episode{'s' if n != 1 else ''} saved in {out_dir}"
+           + (" (continue with --resume)" if n else ""))
+    return RigFault(device, exc, msg)
+
+
+__all__ = [
+    "DeviceOpenError",
+    "RigConfig",
+    "RigFault",
+    "TrackedCamera",
+    "close_rig_plant",
+    "load_rig_run_config",
+    "open_rig_plant",
+    "rig_config_from_mapping",
+    "run_on_rig",
+]
