@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 app = typer.Typer(help="Simulator: run a simulated exploration, serve a virtual rig.", no_args_is_help=True)
@@ -48,3 +50,54 @@ def serve(
         raise ConfigError(str(exc)) from exc
     except OSError as exc:
         raise ConfigError(f"cannot serve the virtual rig: {exc}") from exc
+
+
+@app.command("run")
+def run_cmd(
+    scene: str = typer.Option("leaf", "--scene", help="Built-in scene name or a scene file (.yaml/.png)."),
+    strategy: str = typer.Option(None, "--strategy", help="active | uniform | random | raster (default: the config's, active)."),
+    budget_mm: float = typer.Option(None, "--budget-mm", help="Path length every strategy spends (mm; default: the config's)."),
+    seed: int = typer.Option(None, "--seed", help="Seed of the world, the model and the baselines (default: the config's)."),
+    out: Path = typer.Option(..., "--out", help="Run directory to create (or to continue with --resume)."),
+    config: Path = typer.Option(None, "--config", help="TOML file with [loop] [model] [align] [planner] [sim] tables."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last completed episode."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing run in --out."),
+    report: bool = typer.Option(True, "--report/--no-report", help="Write the HTML report at the end."),
+    json_out: bool = typer.Option(False, "--json", help="Print a JSON summary as the last line."),
+) -> None:
+    """Run an exploration on the lockstep PyBullet simulator and store it in --out."""
+    from hapctl.loop.run import load_run_config, run_sim
+
+    cfg = load_run_config(config, strategy=strategy, budget_mm=budget_mm, seed=seed)
+    summary = run_sim(scene, cfg, out, resume=resume, overwrite=overwrite, quiet=json_out)
+    if report:
+        from hapctl.report import make_report
+
+        summary["report"] = str(make_report(out))
+    _print_summary(summary, json_out)
+
+
+def _print_summary(summary: dict, json_out: bool) -> None:
+    from hapctl.cli.common import print_json
+
+    if json_out:
+        print_json(summary)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{summary.get('strategy', '')} on {summary.get('scene', '')}")
+    table.add_column("episode", justify="right")
+    table.add_column("path (m)", justify="right")
+    table.add_column("test cond MSE", justify="right")
+    table.add_column("salience AUC", justify="right")
+    aucs = summary.get("salience_auc_by_episode") or [None] * summary.get("episodes", 0)
+    for k, (p, m, a) in enumerate(zip(summary.get("path_mm_by_episode", []),
+                                      summary.get("test_mse_by_episode", []), aucs, strict=False)):
+        table.add_row(str(k), f"{p / 1000:.2f}", "-" if m is None else f"{m:.3e}",
+                      "-" if a is None else f"{a:.3f}")
+    Console().print(table)
+    typer.echo(f"duty cycle {summary.get('duty_cycle', float('nan')):.3f}, mean speed "
+               f"{summary.get('mean_speed_mm_s', float('nan')):.0f} mm/s, wall {summary.get('wall_s', 0):.0f} s")
+    if "report" in summary:
+        typer.echo(f"report: {summary['report']}")
