@@ -11,7 +11,18 @@ import sys
 
 import typer
 
-from hapctl.cli import bench, common, config_cmd, demo, plan, report, rig_cmd, scenes, sim_cmd
+from hapctl.cli import (
+    bench,
+    common,
+    config_cmd,
+    demo,
+    demo_run,
+    plan,
+    report,
+    rig_cmd,
+    scenes,
+    sim_cmd,
+)
 
 app = typer.Typer(
     name="hapctl",
@@ -20,7 +31,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-app.command("demo")(demo.demo)
+app.command("demo")(demo_run.demo)
+app.command("model-demo")(demo.demo)
 app.command("plan")(plan.plan)
 app.command("report")(report.report)
 app.add_typer(bench.app, name="bench")
