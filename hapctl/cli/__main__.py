@@ -1,0 +1,5 @@
+import sys
+
+from hapctl.cli import main
+
+sys.exit(main())
