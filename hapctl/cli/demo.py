@@ -1,4 +1,4 @@
-"""Run the demo on the embedded default."""
+"""`hapctl model-demo`: the CVAE alone on a synthetic tactile field, with its entropy map."""
 
 from __future__ import annotations
 
@@ -18,11 +18,11 @@ def demo(
     grid: int = typer.Option(100, help="Entropy map grid: GRID x GRID cells."),
     threads: int = typer.Option(0, help="torch threads (0: torch's default)."),
 ) -> None:
-    """Run the demo on the embedded default.
+    """The CVAE alone on a synthetic tactile field: train, map entropy, write PNG.
 
-    Until the closed loop exists: trains the paper's CVAE online on a synthetic tactile scene
-    (a triangle and a disc on a flat background), maps its entropy, and writes the map and the
-    planner's target as a PNG next to a printed summary."""
+    Trains the paper's CVAE online on a synthetic tactile scene (a triangle and a disc on a flat
+    background), maps its entropy, and writes the map and the planner's target as a PNG next to
+    a printed summary. `hapctl demo` runs the whole loop on the simulator."""
     from hapctl.model.config import ModelConfig
     from hapctl.model.demo import run_model_demo
 

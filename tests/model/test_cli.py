@@ -1,4 +1,4 @@
-"""`hapctl bench model` and `hapctl demo` through the CLI entry point (small sizes)."""
+"""`hapctl bench model` and `hapctl model-demo` through the CLI entry point (small sizes)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def test_bench_model_json(capsys) -> None:
 
 def test_demo_writes_png_and_checkpoint(tmp_path, capsys) -> None:
     out_dir = tmp_path / "demo"
-    code = main(["demo", "--json", "--data-s", "2", "--grid", "24", "--out", str(out_dir)])
+    code = main(["model-demo", "--json", "--data-s", "2", "--grid", "24", "--out", str(out_dir)])
     out = capsys.readouterr().out
     assert code == 0
     r = _last_json(out)
@@ -46,7 +46,7 @@ def test_demo_writes_png_and_checkpoint(tmp_path, capsys) -> None:
 
 
 def test_bad_cli_input_is_one_line_exit_2(capsys) -> None:
-    assert main(["demo", "--encoding", "cosine", "--data-s", "1"]) == 2
+    assert main(["model-demo", "--encoding", "cosine", "--data-s", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "condition_encoding" in err[0]
     assert main(["bench", "model", "--grid", "1"]) == 2
