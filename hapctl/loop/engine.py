@@ -342,9 +342,12 @@ class Explorer:
                 else:  # lockstep: when would it have been ready on a real-time rig?
                     late = max(0.0, plan_submit_t + res.solve_s - t_end)
                 self.idle_s += late
-            # re-estimate the clocks on all that ran so far
+            # re-estimate the clocks on all that ran so far. On a rig the latencies are taken
+            # against the status reports, not the commands: GRBL runs ~0.1 s behind the due
+            # times, and a lag fitted to them would be charged to the status and the camera
             try:
-                self.clocks = estimate_clocks(commands=ep.commands, status=ep.status, tags=ep.tags,
+                ref = None if self.plant.realtime else ep.commands
+                self.clocks = estimate_clocks(commands=ref, status=ep.status, tags=ep.tags,
                                               tactile=all_frames[-6000:],
                                               config=self.parts.align_config)
             except DataError:
