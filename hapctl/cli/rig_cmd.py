@@ -247,3 +247,37 @@ def calibrate(
 app.command("check")(check)
 app.command("follow")(follow)
 app.command("calibrate")(calibrate)
+
+
+def run(
+    config: Path = typer.Option(..., "--config", help="TOML file: the rig table (ports, camera, calibration) and the loop, model, align, planner tables."),
+    out: Path = typer.Option(..., "--out", help="Run directory to create (or to continue with --resume)."),
+    strategy: str | None = typer.Option(None, "--strategy", help="active | uniform | random | raster (default: the config's, active)."),
+    budget_mm: float | None = typer.Option(None, "--budget-mm", help="Path length every strategy spends (mm; default: the config's)."),
+    seed: int | None = typer.Option(None, "--seed", help="Seed of the model and the baselines (default: the config's)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last completed episode."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing run in --out."),
+    report: bool = typer.Option(True, "--report/--no-report", help="Write the HTML report at the end."),
+    json_out: bool = typer.Option(False, "--json", help="Print a JSON summary as the last line."),
+) -> None:
+    """Run an exploration on the rig (physical gantry or `hapctl sim serve`) and store it in --out.
+
+    Bad input (config, calibration, a device that cannot be opened) exits 2 before anything moves; a device fault during the run stops the machine, keeps the complete episodes (continue with --resume) and exits 1.
+    """
+    from hapctl.cli.sim_cmd import _print_summary
+    from hapctl.loop.rig_run import RigFault, load_rig_run_config, run_on_rig
+
+    rig_cfg, cfg = load_rig_run_config(config, strategy=strategy, budget_mm=budget_mm, seed=seed)
+    try:
+        summary = run_on_rig(rig_cfg, cfg, out, resume=resume, overwrite=overwrite, quiet=json_out)
+    except RigFault as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_FAULT) from None
+    if report:
+        from hapctl.report import make_report
+
+        summary["report"] = str(make_report(out))
+    _print_summary(summary, json_out)
+
+
+app.command("run")(run)

@@ -21,6 +21,7 @@ complete episode in the run store (`--resume` continues from the last one) and i
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass, replace
@@ -75,10 +76,22 @@ class RigConfig:
     host_watchdog_s: float | None = 5.0
     """Cancel motion when the loop has not called the gantry driver for this long while it
     moves (s); None: off."""
+    stream_watchdog_s: float | None = None
+    """The GRBL driver stops the machine when the jog stream falls this far behind its plan
+    (s); None: the driver's default (0.5 s)."""
+    status_timeout_s: float | None = None
+    """No GRBL status report for this long is a fault (s); None: the driver's default (0.6 s)."""
     biotac_stale_s: float = 0.5
     """No BioTac frame for this long is a fault (s)."""
     camera_stale_s: float = 1.0
     """No camera frame for this long is a fault (s)."""
+    plan_speed_fraction: float = 0.75
+    """Plans use this share of the machine's speed limit ($110/$111)."""
+    plan_accel_fraction: float = 0.4
+    """Plans use this share of the machine's acceleration limit ($120/$121). GRBL follows a
+    path streamed as short jogs only below its limits: it keeps at most 8 blocks queued and
+    always plans to stop at the end of the queue, and slows at every junction ($11). A plan at
+    the full limits falls behind until the driver's stream watchdog stops it (docs/deploy.md)."""
     scene: str = "rig"
     """A name for what lies on the bed (recorded in the run and its report)."""
 
@@ -106,6 +119,13 @@ class RigConfig:
               "rig.safe_feed_mm_min", "must be positive")
         check(self.host_watchdog_s is None or self.host_watchdog_s > 0, "rig.host_watchdog_s",
               "must be positive (or left out: off)")
+        for name in ("plan_speed_fraction", "plan_accel_fraction"):
+            v = getattr(self, name)
+            check(math.isfinite(v) and 0 < v <= 1, f"rig.{name}", "must be in (0, 1]")
+        for name in ("stream_watchdog_s", "status_timeout_s"):
+            v = getattr(self, name)
+            check(v is None or (math.isfinite(v) and v > 0), f"rig.{name}",
+                  "must be positive (or left out: the driver's default)")
         check(self.biotac_stale_s > 0, "rig.biotac_stale_s", "must be positive")
         check(self.camera_stale_s > 0, "rig.camera_stale_s", "must be positive")
 
@@ -203,10 +223,12 @@ def stop_gantry(gantry: Any) -> None:
 def _grbl_config(rig_cfg: RigConfig) -> Any:
     from rig.grbl import GrblConfig, GrblConfigError
 
+    extra = {name: getattr(rig_cfg, name) for name in ("stream_watchdog_s", "status_timeout_s")
+             if getattr(rig_cfg, name) is not None}
     try:
         return GrblConfig(workspace_mm=rig_cfg.workspace_mm, envelope_mm=rig_cfg.envelope_mm,
                           safe_feed_mm_min=rig_cfg.safe_feed_mm_min,
-                          host_watchdog_s=rig_cfg.host_watchdog_s)
+                          host_watchdog_s=rig_cfg.host_watchdog_s, **extra)
     except GrblConfigError as exc:
         raise ConfigError(f"[rig] {exc}") from None
 
@@ -270,6 +292,18 @@ def _open_camera(rig_cfg: RigConfig, calibration: Any) -> TrackedCamera:
     return TrackedCamera(cam, tracker)
 
 
+def check_ports(rig_cfg: RigConfig) -> None:
+    """Fail fast on a serial port or camera given as a path that does not exist (URLs and
+    device indices are checked when they are opened)."""
+    import os
+
+    for device, where in (("gantry", rig_cfg.gantry_port), ("biotac", rig_cfg.biotac_port),
+                          ("camera", rig_cfg.camera_source)):
+        if where.startswith("/") and not os.path.exists(where):
+            raise DeviceOpenError(f"{device} at {where}: no such port or file (see [rig] "
+                                  f"{'camera' if device == 'camera' else device + '_port'})")
+
+
 def load_calibration(rig_cfg: RigConfig) -> Any:
     from rig.calibration import Calibration, CalibrationFileError
 
@@ -292,6 +326,7 @@ def open_rig_plant(rig_cfg: RigConfig, calibration: Any = None) -> Any:
     from hapctl.loop.plants import RigPlant
 
     cal = calibration if calibration is not None else load_calibration(rig_cfg)
+    check_ports(rig_cfg)
     opened: list[Any] = []
     try:
         opened.append(_open_gantry(rig_cfg))
@@ -341,6 +376,43 @@ def _driver_errors() -> tuple[type[BaseException], ...]:
             ConnectionError)
 
 
+WARM_MODULES = ("torch", "torch.optim", "torch.nn.functional", "scipy.interpolate", "scipy.optimize",
+                "scipy.ndimage", "filterpy.kalman", "mcap.writer", "mcap.records", "cv2",
+                "hapctl.model", "hapctl.model.train", "hapctl.align", "hapctl.loop.engine",
+                "hapctl.runs", "opt.limits", "opt.grid", "opt.planner", "opt.baselines",
+                "rig.grbl", "rig.biotac", "rig.apriltag", "rig.camera")
+
+
+def warm_up(cfg: Any) -> None:
+    """Import and first-run what the loop uses, before any driver thread runs.
+
+    The drivers' threads share the interpreter with the loop: a first import or a first
+    optimiser step holds it for a tenth of a second or more, the jog stream then falls behind
+    its plan and the GRBL driver's stream watchdog stops the machine."""
+    import importlib
+
+    import numpy as np
+
+    for name in WARM_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # an optional part: whoever needs it reports it
+            pass
+    from hapctl.model import entropy_map
+    from hapctl.model.train import OnlineTrainer
+
+    rng = np.random.default_rng(0)
+    trainer = OnlineTrainer(cfg.model, seed=0)
+    x0, y0, x1, y1 = cfg.model.workspace_mm
+    n = 64
+    c = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)])
+    trainer.add(rng.uniform(0.2, 0.8, (n, cfg.model.data_dim)).astype(np.float32), c)
+    trainer.train_steps(2)
+    xs = np.linspace(x0, x1, 6)
+    ys = np.linspace(y0, y1, 6)
+    entropy_map(trainer.model, xs, ys, np.zeros((2, cfg.model.latent_dim)))
+
+
 def settle(plant: Any, seconds: float = 0.5) -> None:
     """Let the streams run for `seconds` and drop what they delivered: what a port held from
     before it was opened, and frames stamped late while the process was starting up."""
@@ -370,39 +442,88 @@ def run_on_rig(rig_cfg: RigConfig, cfg: Any, out_dir: str | Path, *, resume: boo
     calibration, a device that cannot be opened, a run directory that cannot be written) raises
     a ConfigError before anything moves; a driver fault during the run raises RigFault after
     the machine was stopped, with the complete episodes saved."""
-    # the heavy imports (torch, casadi's wrappers) before any driver thread runs: an import
-    # holds the interpreter for seconds, and a starved reader stamps its frames late
-    import importlib
-
-    for name in ("torch", "hapctl.model.train", "hapctl.align", "hapctl.loop.engine", "opt.limits",
-                 "opt.planner", "hapctl.runs"):
-        importlib.import_module(name)
     from hapctl.runs import RunStore
 
+    # everything that can be checked without the devices, before the first port is opened
     cal = load_calibration(rig_cfg)
+    check_ports(rig_cfg)
     out = Path(out_dir)
-    store = None
-    last = -1
-    if resume:
-        store, last = RunStore.resume(out)
-    elif not overwrite and out.is_dir() and any(out.iterdir()):  # before any port is opened
+    if not resume and not overwrite and out.is_dir() and any(out.iterdir()):
         raise ConfigError(f"run directory {out} exists (give --overwrite to replace it, or "
                           "--resume to continue it)")
+    store = None
+    last = -1
+    if resume:  # before the warm-up: a run that cannot be resumed fails at once
+        store, last = RunStore.resume(out)
+    holder: dict[str, Any] = {"store": store}
+    log = _DriverLog()
     try:
-        plant = open_rig_plant(rig_cfg, cal)
-    except BaseException:
-        if store is not None:
-            store.close()
-        raise
-    holder = {"store": store}
-    try:
-        return _run_session(plant, rig_cfg, cfg, cal, out, holder, last, overwrite, quiet)
+        with log:
+            log.attach(store)
+            try:
+                warm_up(cfg)
+                plant = open_rig_plant(rig_cfg, cal)
+            except BaseException:
+                log.attach(None)
+                if store is not None:
+                    store.close()
+                raise
+            return _run_session(plant, rig_cfg, cfg, cal, out, holder, last, overwrite, quiet, log)
     except _driver_errors() as exc:
         raise _as_fault(exc, holder["store"] is not None, out) from exc
 
 
+class _DriverLog(logging.Handler):
+    """While a run lasts, the drivers' log records (the `rig` logger) go to the run's log.txt
+    instead of stderr (the CLI prints one error line); records before the store exists are
+    kept and written once it does."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.store: Any = None
+        self._early: list[str] = []
+        self._logger = logging.getLogger("rig")
+        self._saved: tuple[int, bool] = (logging.NOTSET, True)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        line = f"{record.levelname.lower()} {record.name}: {record.getMessage()}"
+        try:
+            if self.store is None:
+                self._early.append(line)
+                return
+            while self._early:
+                self.store.log(self._early.pop(0))
+            self.store.log(line)
+        except Exception:  # logging must never raise into a driver thread
+            pass
+
+    def attach(self, store: Any) -> None:
+        self.store = store
+        while self._early and store is not None:
+            try:
+                store.log(self._early.pop(0))
+            except Exception:
+                break
+
+    def __enter__(self) -> _DriverLog:
+        lg = self._logger
+        self._saved = (lg.level, lg.propagate)
+        lg.setLevel(logging.INFO)
+        lg.propagate = False
+        lg.addHandler(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        lg = self._logger
+        lg.removeHandler(self)
+        lg.setLevel(self._saved[0])
+        lg.propagate = self._saved[1]
+        self.store = None
+
+
 def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
-                 holder: dict[str, Any], last: int, overwrite: bool, quiet: bool) -> dict[str, Any]:
+                 holder: dict[str, Any], last: int, overwrite: bool, quiet: bool,
+                 log: _DriverLog) -> dict[str, Any]:
     """The run on an open plant; whatever happens, the machine stops and every driver, the
     planner process and the store are closed (gantry first)."""
     from hapctl.loop.engine import Components, Explorer, summary_of
@@ -437,9 +558,16 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
             holder["store"] = RunStore.create(out, config, {}, meta, overwrite=overwrite,
                                               strategy=lc.strategy, seed=lc.seed,
                                               scene_name=rig_cfg.scene)
+        else:  # resuming: the model's conditions are normalised over the recorded workspace
+            was = holder["store"].run().scene_meta.get("workspace_mm")
+            if was is not None and any(abs(float(a) - b) > 1e-6 for a, b in zip(was, workspace, strict=True)):
+                raise ConfigError(f"{out} was recorded over the workspace {list(was)} mm, the rig now "
+                                  f"gives {list(workspace)} mm: resume with the same workspace")
         store = holder["store"]
+        log.attach(store)
         _into_workspace(g, workspace)
-        limits = Limits(vmax_mm_s=min(lim.vmax_mm_s), amax_mm_s2=min(lim.amax_mm_s2),
+        limits = Limits(vmax_mm_s=rig_cfg.plan_speed_fraction * min(lim.vmax_mm_s),
+                        amax_mm_s2=rig_cfg.plan_accel_fraction * min(lim.amax_mm_s2),
                         workspace=workspace)
         trainer = OnlineTrainer(cfg.model, seed=lc.seed)
         parts = Components(trainer, cfg.align, limits, cfg.planner, features=None, testset=None)
@@ -478,6 +606,7 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
         if explorer is not None:
             explorer.close()
         if holder["store"] is not None:
+            log.attach(None)  # the drivers are closed: nothing logs into a closed store
             holder["store"].close()
 
 
