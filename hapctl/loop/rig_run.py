@@ -620,7 +620,11 @@ def _as_fault(exc: BaseException, have_store: bool, out_dir: str | Path) -> RigF
             n = len(load(out_dir).episodes)
         except Exception:
             n = 0
-    msg = (f"{device}: {type(exc).__name__}: {exc}; the machine was stopped; {n} complete "
+    from rig.grbl import GrblDisconnected
+
+    stopped = ("the link is gone: the machine stops within the motion already queued"
+               if isinstance(exc, GrblDisconnected) else "the machine was stopped")
+    msg = (f"{device}: {type(exc).__name__}: {exc}; {stopped}; {n} complete "
            f"episode{'s' if n != 1 else ''} saved in {out_dir}"
            + (" (continue with --resume)" if n else ""))
     return RigFault(device, exc, msg)
