@@ -280,7 +280,11 @@ class Explorer:
                     if now >= t_end + 60.0:
                         raise DataError("the episode overran its plan by a minute: the gantry "
                                         "does not follow")
-                    self.plant.advance(min(cfg.chunk_s, max(t_end - now, 1e-3)))
+                    try:
+                        self.plant.advance(min(cfg.chunk_s, max(t_end - now, 1e-3)))
+                    except Exception:  # a driver fault: keep what arrived before it
+                        write_raw(raw, drain(self.plant))
+                        raise
                     s = drain(self.plant)
                     write_raw(raw, s)
                     ep.extend(s)

@@ -11,11 +11,14 @@ a clock and a way to let time pass:
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from hapctl.devices import Gantry, PoseSource, TactileSensor
+
+log = logging.getLogger(__name__)
 
 
 class Plant(Protocol):
@@ -115,8 +118,16 @@ class RigPlant:
             time.sleep(min(left, 0.02))
 
     def close(self) -> None:
+        """Stop the machine (jog cancel), then close the gantry, the sensor and the camera."""
+        errors: list[Exception] = []
+        try:
+            self.gantry.stop()
+        except Exception as exc:  # a dead link cannot stop it; closing must still go on
+            errors.append(exc)
         for dev in (self.gantry, self.tactile, self.poses):
             try:
                 dev.close()
-            except Exception:  # closing is best effort: the gantry closes first and stops
-                pass
+            except Exception as exc:
+                errors.append(exc)
+        if errors:
+            log.warning("closing the rig: %s", "; ".join(str(e) for e in errors))
