@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint typecheck bench constraints clean notebooks
+.PHONY: demo test test-fast lint bench constraints clean venv
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,7 +31,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/hapctl bench model --json
-	$(BIN)/hapctl bench plan --json
+	OMP_NUM_THREADS=1 $(BIN)/hapctl bench plan --json
 	$(BIN)/hapctl bench sim --json
 	$(BIN)/hapctl bench align --json
 
