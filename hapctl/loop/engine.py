@@ -149,6 +149,8 @@ class Explorer:
         self.wall0 = time.perf_counter()
         self._worker: ErgodicWorker | None = None
         self._recent = Streams()
+        self._pending: list[Any] = []  # BioTac frames received but not yet windowed
+        self._carry: list[Any] = []  # the last two windowed frames (the next window's start)
 
     # -- set-up ---------------------------------------------------------------------------
     def calibrate(self, rest_s: float = 1.0) -> None:
@@ -264,8 +266,9 @@ class Explorer:
             prime = self._recent.tail(self.plant.now() - 3.0)
             aligner.add(commands=prime.commands, status=prime.status, tags=prime.tags)
             ep = Streams()
-            pend_frames: list[Any] = []
-            carry: list[Any] = []
+            # frames not yet windowed at the end of the last episode, and the two readings
+            # before them, carry over: no reading is lost at an episode boundary
+            pend_frames, carry = self._pending, self._carry
             samples: list[Any] = []
             loss = math.nan
             steps = 0
@@ -331,6 +334,7 @@ class Explorer:
             finally:
                 raw.close()
             self.collect_s += t_end - t_start
+            self._pending, self._carry = pend_frames, carry
             self._recent = ep.tail(self.plant.now() - 5.0)
             # the model's map after the episode, its metrics
             xr, cr = self._recent_training(samples)
