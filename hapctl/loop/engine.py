@@ -254,17 +254,18 @@ class Explorer:
         while self.spent_mm < cfg.budget_mm - 1e-6:
             plan = truncate(plan, cfg.budget_mm - self.spent_mm)
             tr = plan.traj
-            if self.plant.realtime:  # a rig driver follows one path at a time
-                while self.plant.gantry.busy():
-                    self.plant.advance(0.02)
-                t_start = self.plant.now()
+            while self.plant.gantry.busy():  # plans start from rest where the last one ended
+                self.plant.advance(0.02)
+            t_start = self.plant.now()
             self.plant.gantry.follow(tr.t - tr.t[0], tr.x, tr.y)
             t_end = t_start + float(tr.t[-1] - tr.t[0])
             last_episode = self.spent_mm + plan.path_mm >= cfg.budget_mm - 1e-6
             wall_ep = time.perf_counter()
             aligner = Aligner(self.parts.align_config, self.clocks)
             prime = self._recent.tail(self.plant.now() - 3.0)
-            aligner.add(commands=prime.commands, status=prime.status, tags=prime.tags)
+            use_cmd = bool(self.parts.align_config.use_commands)
+            aligner.add(commands=prime.commands if use_cmd else None, status=prime.status,
+                        tags=prime.tags)
             ep = Streams()
             # frames not yet windowed at the end of the last episode, and the two readings
             # before them, carry over: no reading is lost at an episode boundary
@@ -278,20 +279,24 @@ class Explorer:
             try:
                 while True:
                     now = self.plant.now()
-                    if now >= t_end - 1e-9 and (next_plan is not None or last_episode):
+                    # the episode ends when its plan has run out and the gantry has executed it
+                    # (GRBL falls behind a plan where it slows at junctions)
+                    if (now >= t_end - 1e-9 and not self.plant.gantry.busy()
+                            and (next_plan is not None or last_episode)):
                         break
-                    if now >= t_end + 60.0:
-                        raise DataError("the episode overran its plan by a minute: the gantry "
-                                        "does not follow")
+                    if now >= t_end + 120.0:
+                        raise DataError("the gantry is still executing an episode two minutes "
+                                        "after its plan ended")
                     try:
-                        self.plant.advance(min(cfg.chunk_s, max(t_end - now, 1e-3)))
+                        self.plant.advance(min(cfg.chunk_s, max(t_end - now, 0.1)))
                     except Exception:  # a driver fault: keep what arrived before it
                         write_raw(raw, drain(self.plant))
                         raise
                     s = drain(self.plant)
                     write_raw(raw, s)
                     ep.extend(s)
-                    aligner.add(commands=s.commands, status=s.status, tags=s.tags)
+                    aligner.add(commands=s.commands if use_cmd else None, status=s.status,
+                                tags=s.tags)
                     pend_frames += s.frames
                     all_frames += s.frames
                     self._refit_tactile_clock(all_frames)
@@ -333,7 +338,8 @@ class Explorer:
                                          train_loss=loss, phase="collecting")
             finally:
                 raw.close()
-            self.collect_s += t_end - t_start
+            t_done = self.plant.now()
+            self.collect_s += t_done - t_start
             self._pending, self._carry = pend_frames, carry
             self._recent = ep.tail(self.plant.now() - 5.0)
             # the model's map after the episode, its metrics
@@ -346,9 +352,9 @@ class Explorer:
                 fut = next_plan[1]
                 res = fut.result() if hasattr(fut, "result") else fut
                 if self.plant.realtime:
-                    late = max(0.0, self.plant.now() - t_end)
+                    late = max(0.0, self.plant.now() - t_done)
                 else:  # lockstep: when would it have been ready on a real-time rig?
-                    late = max(0.0, plan_submit_t + res.solve_s - t_end)
+                    late = max(0.0, plan_submit_t + res.solve_s - t_done)
                 self.idle_s += late
             # re-estimate the clocks on all that ran so far. On a rig the latencies are taken
             # against the status reports, not the commands: GRBL runs ~0.1 s behind the due
@@ -364,8 +370,8 @@ class Explorer:
             duty = self.collect_s / max(self.collect_s + self.idle_s, 1e-9)
             metrics = {
                 "episode": k, "path_mm": plan.path_mm, "cum_path_mm": self.spent_mm,
-                "duration_s": float(t_end - t_start),
-                "mean_speed_mm_s": plan.path_mm / max(float(t_end - t_start), 1e-9),
+                "duration_s": float(t_done - t_start), "planned_s": float(t_end - t_start),
+                "mean_speed_mm_s": plan.path_mm / max(float(t_done - t_start), 1e-9),
                 "n_samples": int(trainer.n_samples), "episode_samples": len(smp_all["c"]),
                 "usable_samples": int(np.count_nonzero(smp_all["usable"])),
                 "plan_solve_s": plan.solve_s, "plan_iterations": plan.iterations,
@@ -395,7 +401,6 @@ class Explorer:
                 break
             target = next_plan[0]
             plan = res
-            t_start = max(t_end, self.plant.now()) if self.plant.realtime else t_end
             k += 1
         return results
 

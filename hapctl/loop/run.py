@@ -49,9 +49,11 @@ def _default_world() -> Any:
 
 
 def _default_planner() -> Any:
+    """Episodes end at rest: GRBL stops at the end of its queue anyway, and the next plan
+    starts from rest where the gantry stopped, on every plant alike."""
     from opt.planner import PlannerConfig
 
-    return PlannerConfig()
+    return PlannerConfig(end_at_rest=True)
 
 
 @dataclass(frozen=True)
