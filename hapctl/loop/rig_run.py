@@ -159,21 +159,14 @@ def rig_config_from_mapping(table: Any, base_dir: str | Path | None = None) -> R
 
 def load_rig_run_config(path: str | Path, **loop_overrides: Any) -> tuple[RigConfig, Any]:
     """`[rig]` and the run's other tables from one TOML file, `[loop]` fields overridden."""
-    from hapctl.loop.run import run_config_from_mapping
+    from hapctl.loop.run import run_config_from_mapping, with_loop_overrides
 
     p = Path(path)
     data = load_toml(p)
     if "rig" not in data:
         raise ConfigError(f"{p}: no [rig] table (needs {', '.join(REQUIRED)})")
     rig = rig_config_from_mapping(data.pop("rig"), base_dir=p.parent)
-    cfg = run_config_from_mapping(data)
-    overrides = {k: v for k, v in loop_overrides.items() if v is not None}
-    if overrides:
-        try:
-            cfg = replace(cfg, loop=replace(cfg.loop, **overrides))
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(str(exc)) from exc
-    return rig, cfg
+    return rig, with_loop_overrides(run_config_from_mapping(data), **loop_overrides)
 
 
 # -- the devices ----------------------------------------------------------------------------

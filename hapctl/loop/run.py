@@ -114,14 +114,18 @@ def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 def load_run_config(path: str | Path | None, **loop_overrides: Any) -> RunConfig:
     """The configuration from a TOML file (or the defaults), with `[loop]` fields overridden."""
     data = load_toml(path) if path is not None else {}
-    cfg = run_config_from_mapping(data)
+    return with_loop_overrides(run_config_from_mapping(data), **loop_overrides)
+
+
+def with_loop_overrides(cfg: RunConfig, **loop_overrides: Any) -> RunConfig:
+    """`cfg` with the `[loop]` fields given (None leaves a field as it is), validated."""
     overrides = {k: v for k, v in loop_overrides.items() if v is not None}
-    if overrides:
-        try:
-            cfg = replace(cfg, loop=replace(cfg.loop, **overrides))
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(str(exc)) from exc
-    return cfg
+    if not overrides:
+        return cfg
+    try:
+        return replace(cfg, loop=replace(cfg.loop, **overrides))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
 
 
 def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any = None) -> Any:
