@@ -335,12 +335,6 @@ def open_rig_plant(rig_cfg: RigConfig, calibration: Any = None) -> Any:
     return RigPlant(gantry, tactile, poses)
 
 
-def close_rig_plant(plant: Any) -> None:
-    """Stop the machine, then close the drivers, gantry first."""
-    stop_gantry(plant.gantry)
-    plant.close()
-
-
 # -- a run ----------------------------------------------------------------------------------
 
 
@@ -595,7 +589,7 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
                 pass
         raise
     finally:
-        close_rig_plant(plant)  # the machine stops first, whatever happened
+        plant.close()  # RigPlant.close stops the machine first, whatever happened
         if explorer is not None:
             explorer.close()
         if holder["store"] is not None:
@@ -628,7 +622,6 @@ __all__ = [
     "RigConfig",
     "RigFault",
     "TrackedCamera",
-    "close_rig_plant",
     "load_rig_run_config",
     "open_rig_plant",
     "rig_config_from_mapping",
