@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -216,10 +216,12 @@ def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: flo
             "times do not fit one clock (wrong units, or a jump)"
         )
     e = rc - b * dc
-    a = float(np.quantile(e, quantile)) + min_delay_s
+    # the quantile line is that of the receive times; the samples were taken the least
+    # transport delay before it
+    a = float(np.quantile(e, quantile)) - min_delay_s
     host_at_mean = r_mean + a  # host time of the sample stamped d_mean
     drift = 1.0 / b - 1.0
-    delay_med = float(np.median(e - (a - min_delay_s)))
+    delay_med = float(np.median(e - a))
     return ClockFit(offset_s=d_mean - host_at_mean, drift_ppm=1e6 * drift,
                     ref_host_s=host_at_mean, delay_median_s=delay_med)
 
@@ -306,3 +308,67 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
         status_lag_source=st_src if len(st) else "none", status_lag_corr=st_corr,
         warnings=tuple(warnings), **kw,
     )
+
+
+# ------------------------------------------------------------------------------------------
+# a re-estimate must not move the labels by more than the filter is unsure of them
+
+
+@dataclass(frozen=True)
+class LatencyCheck:
+    """How far a latency re-estimate would move an episode's labels, and whether it was taken."""
+
+    shift_rms_mm: float  # rms displacement of the labels, new latencies against the old
+    sd_rms_mm: float  # rms of the filter's position s.d. at the same times
+    accepted: bool
+    reason: str = ""
+
+
+def guard_latencies(old: ClockEstimates, new: ClockEstimates, status: Iterable[Any] | None,
+                    tags: Iterable[Any] | None, t_host_s: np.ndarray,
+                    config: AlignConfig | None = None,
+                    commands: Iterable[Any] | None = None) -> tuple[ClockEstimates, LatencyCheck]:
+    """Keep `new`'s latencies only if they move the labels at `t_host_s` by at most the filter's
+    own uncertainty there (rms against rms); otherwise keep `old`'s latencies (the rest of `new`,
+    the BioTac clock, is kept either way) and say why.
+
+    Both alignments are the offline smoother over the same records (`smooth`), one with each
+    pair of latencies, so the shift is what the labels would really move by, whatever the
+    weights of the streams in the fusion. A latency that is right moves labels by little (the
+    filter already fits the records); one fitted against a reference the machine does not follow
+    (GRBL's jog due times, which it runs ~0.1 s behind) moves them by the speed times the error."""
+    from hapctl.align.kalman import smooth
+
+    cfg = config or AlignConfig()
+    t = np.asarray(t_host_s, dtype=float)
+
+    def moved(a: float, b: float) -> bool:
+        return math.isfinite(a) and math.isfinite(b) and abs(a - b) > 1e-12
+
+    if not (moved(old.camera_latency_s, new.camera_latency_s)
+            or moved(old.status_lag_s, new.status_lag_s)):
+        return new, LatencyCheck(0.0, math.nan, True, "latencies unchanged")
+    if len(t) == 0:
+        return new, LatencyCheck(math.nan, math.nan, True, "no samples to check against")
+    cmd = commands if cfg.use_commands else None
+    try:
+        a = smooth(cmd, status, tags, cfg, old)
+        b = smooth(cmd, status, tags, cfg, new)
+    except DataError as exc:
+        return new, LatencyCheck(math.nan, math.nan, True, f"not checked: {exc}")
+    pa, cov = a.position_at(t)
+    pb, _ = b.position_at(t)
+    shift = float(np.sqrt(np.mean(np.sum((pb - pa) ** 2, axis=1))))
+    sd = float(np.sqrt(np.mean(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))))
+    if shift <= sd:
+        return new, LatencyCheck(shift, sd, True)
+    why = (f"latency re-estimate rejected: camera {new.camera_latency_s:.4f} s, status "
+           f"{new.status_lag_s:.4f} s would move the labels by {shift:.2f} mm rms, more than the "
+           f"filter's {sd:.2f} mm; kept camera {old.camera_latency_s:.4f} s, status "
+           f"{old.status_lag_s:.4f} s")
+    kept = replace(new, camera_latency_s=old.camera_latency_s,
+                   camera_latency_source=old.camera_latency_source,
+                   camera_latency_corr=old.camera_latency_corr, status_lag_s=old.status_lag_s,
+                   status_lag_source=old.status_lag_source, status_lag_corr=old.status_lag_corr,
+                   warnings=(*new.warnings, why))
+    return kept, LatencyCheck(shift, sd, False, why)

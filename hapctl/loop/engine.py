@@ -229,6 +229,7 @@ class Explorer:
     def run(self, start_episode: int = 0) -> list[EpisodeResult]:
         """Episodes until the budget is spent. Returns their results (also saved)."""
         from hapctl.align import Aligner, estimate_clocks, make_windows
+        from hapctl.align.clocks import guard_latencies
 
         cfg = self.cfg
         trainer = self.parts.trainer
@@ -356,17 +357,24 @@ class Explorer:
                 else:  # lockstep: when would it have been ready on a real-time rig?
                     late = max(0.0, plan_submit_t + res.solve_s - t_done)
                 self.idle_s += late
-            # re-estimate the clocks on all that ran so far. On a rig the latencies are taken
-            # against the status reports, not the commands: GRBL runs ~0.1 s behind the due
-            # times, and a lag fitted to them would be charged to the status and the camera
+            # re-estimate the clocks on this episode, by one rule on every plant: the latencies
+            # are fitted against the jog commands only when the alignment fuses them, else
+            # against the status reports (GRBL runs an ergodic plan ~0.1 s behind the due times,
+            # and a lag fitted to them would shift every label by the speed times 0.1 s); an
+            # estimate that would move the labels by more than the filter's own uncertainty is
+            # rejected and reported
+            smp_all = _concat_samples(samples)
+            latency_check = None
             try:
-                ref = None if self.plant.realtime else ep.commands
-                self.clocks = estimate_clocks(commands=ref, status=ep.status, tags=ep.tags,
-                                              tactile=all_frames[-6000:],
-                                              config=self.parts.align_config)
+                ref = ep.commands if self.parts.align_config.use_commands else None
+                new_clocks = estimate_clocks(commands=ref, status=ep.status, tags=ep.tags,
+                                             tactile=all_frames[-6000:],
+                                             config=self.parts.align_config)
+                self.clocks, latency_check = guard_latencies(
+                    self.clocks, new_clocks, ep.status, ep.tags,
+                    smp_all["t_host_s"][smp_all["usable"]], self.parts.align_config, ref)
             except DataError:
                 pass
-            smp_all = _concat_samples(samples)
             duty = self.collect_s / max(self.collect_s + self.idle_s, 1e-9)
             metrics = {
                 "episode": k, "path_mm": plan.path_mm, "cum_path_mm": self.spent_mm,
@@ -379,6 +387,9 @@ class Explorer:
                 "duty_cycle": duty, "idle_s": self.idle_s,
                 "wall_s": time.perf_counter() - wall_ep, **ev,
                 "tare_clipped_fraction": float(self.tare.clipped_fraction),
+                "label_error_rms_mm": label_error_rms_mm(smp_all, all_frames),
+                "latency_shift_rms_mm": (latency_check.shift_rms_mm if latency_check else math.nan),
+                "latency_accepted": bool(latency_check.accepted) if latency_check else True,
             }
             result = EpisodeResult(k, plan, target, entropy, smp_all, metrics,
                                    self.clocks.to_dict(), _checkpoint_bytes(trainer))
@@ -445,12 +456,36 @@ def _concat_samples(samples: list[Any]) -> dict[str, np.ndarray]:
     if not samples:
         return {"x": np.zeros((0, 57), np.float32), "c": np.zeros((0, 2)),
                 "t_host_s": np.zeros(0), "flags": np.zeros(0, np.int64),
-                "usable": np.zeros(0, bool)}
+                "usable": np.zeros(0, bool), "seq": np.zeros(0, np.int64)}
     return {"x": np.concatenate([s.x for s in samples]).astype(np.float32),
             "c": np.concatenate([s.c for s in samples]),
             "t_host_s": np.concatenate([s.t_host_s for s in samples]),
             "flags": np.concatenate([s.flags for s in samples]),
-            "usable": np.concatenate([s.usable for s in samples])}
+            "usable": np.concatenate([s.usable for s in samples]),
+            "seq": np.concatenate([s.seq for s in samples]).astype(np.int64)}
+
+
+def label_error_rms_mm(samples: dict[str, np.ndarray], frames: list[Any]) -> float:
+    """Rms distance of the usable samples' positions from the truth (nan without it).
+
+    A simulated frame carries where the carriage truly was at the end of its sample window
+    (`x_mm`, `y_mm`); a sample's position is that of its last reading (`seq`), so this measures
+    the whole chain of alignment: clocks, latencies and fusion."""
+    u = samples["usable"]
+    if not np.any(u) or "seq" not in samples or not frames or not hasattr(frames[0], "x_mm"):
+        return math.nan
+    seq = np.array([f.seq for f in frames])
+    order = np.argsort(seq, kind="stable")
+    seq = seq[order]
+    want = samples["seq"][u]
+    i = np.searchsorted(seq, want)
+    found = (i < len(seq)) & (seq[np.minimum(i, len(seq) - 1)] == want)
+    if not np.any(found):
+        return math.nan
+    j = order[i[found]]
+    truth = np.array([(frames[k].x_mm, frames[k].y_mm) for k in j])
+    err = samples["c"][u][found] - truth
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
 
 
 def _checkpoint_bytes(trainer: Any) -> bytes:
@@ -473,6 +508,9 @@ def summary_of(metrics: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
         "test_cond_mse_features": last.get("test_cond_mse_features"),
         "test_mse_by_episode": [m.get("test_cond_mse") for m in metrics],
         "path_mm_by_episode": [m["cum_path_mm"] for m in metrics],
+        "feature_mse_by_episode": [m.get("test_cond_mse_features") for m in metrics],
+        "label_error_rms_mm": [m.get("label_error_rms_mm") for m in metrics],
+        "time_s_by_episode": list(np.cumsum([m["duration_s"] for m in metrics]).tolist()),
         "salience_auc": last.get("salience_auc"),
         "salience_auc_by_episode": [m.get("salience_auc") for m in metrics],
         "duty_cycle": last["duty_cycle"],

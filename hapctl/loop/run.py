@@ -36,10 +36,17 @@ def _default_align() -> Any:
     controller was 7 mm rms from the commanded targets at the best single delay, so commands
     at their due times would pull the estimate off (measured: 2-9 mm rms at the sample times,
     against 0.1 mm without them). The status lag is GRBL's on a 115200-baud link: a ~70-byte
-    report takes 6 ms on the wire, plus the USB-serial adapter's few ms and the poll phase."""
+    report takes 6 ms on the wire, plus the USB-serial adapter's few ms and the poll phase.
+
+    The BioTac link's least delay (end of a scan to the host's receipt) cannot be seen in the
+    receive times: the clock fit finds the lower envelope of the delays, and would place every
+    sample that much late (4 ms at 70 mm/s is 0.3 mm of label error). Its nominal value is the
+    bridge's: a 56-byte frame takes 0.6 ms at 1 Mbaud, and a USB-serial adapter holds it for a few
+    ms more (an FTDI chip's latency timer set to 1-2 ms, a CP210x's ~2 ms). Measure it on a new
+    rig like the status lag."""
     from hapctl.align.config import AlignConfig
 
-    return AlignConfig(use_commands=False, status_lag_s=0.015)
+    return AlignConfig(use_commands=False, status_lag_s=0.015, tactile_min_delay_s=0.004)
 
 
 def _default_world() -> Any:

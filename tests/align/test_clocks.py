@@ -69,6 +69,23 @@ def test_drifting_device_clock_is_recovered(rng: np.random.Generator) -> None:
     assert np.mean(ls_err) > 3 * np.mean(err)
 
 
+def test_known_delay_floor_is_subtracted(rng: np.random.Generator) -> None:
+    """A link with a 4 ms floor and 0-2 ms of jitter: told the floor, the fit puts the samples
+    at their true times; not told, it puts them the floor late (the sign of the correction)."""
+    t_true = 50.0 + np.arange(3000) * 0.01
+    t_dev = t_true * (1 + 40e-6) + 3.2
+    recv = t_true + 0.004 + rng.uniform(0.0, 0.002, len(t_true))
+    errs = {}
+    for floor in (0.0, 0.004):
+        fit = fit_device_clock(t_dev, recv, quantile=0.05, min_delay_s=floor)
+        ck = ClockEstimates(tactile_offset_s=fit.offset_s, tactile_drift_ppm=fit.drift_ppm,
+                            tactile_ref_host_s=fit.ref_host_s)
+        errs[floor] = float(np.median(ck.tactile_to_host(t_dev) - t_true))
+        assert fit.delay_median_s == pytest.approx(floor + 0.0009, abs=0.0003)  # above the line
+    assert errs[0.0] == pytest.approx(0.004, abs=0.0003)
+    assert abs(errs[0.004]) < 0.0003
+
+
 def test_tactile_clock_from_simulated_frames(episode_far: kinsim.Episode) -> None:
     ep = episode_far
     ck = estimate_clocks(ep.commands, ep.status, ep.tags, ep.tactile)
@@ -139,3 +156,29 @@ def test_command_knots_follow_feed_and_due_times() -> None:
     t, p = command_knots(command_columns(cmds))
     assert np.allclose(t, [1.0, 2.0, 3.5, 4.0])
     assert np.allclose(p[:, 0], [10.0, 20.0, 20.0, 25.0])
+
+
+def test_a_latency_that_would_shift_the_labels_is_rejected(episode: kinsim.Episode) -> None:
+    """The guard: the status lag of the episode (0.04 s) re-estimated as 0.16 s, as against a
+    reference the machine runs 0.12 s behind, would move every label by the speed times 0.12 s;
+    it is rejected and reported. A re-estimate within the filter's uncertainty is taken."""
+    from dataclasses import replace
+
+    from hapctl.align.clocks import guard_latencies
+
+    ep = episode
+    cfg = AlignConfig(use_commands=False)
+    old = ClockEstimates.nominal(cfg)
+    t = np.asarray(ep.tactile_true_host_s)[200:-200:5]
+    bad = replace(old, status_lag_s=old.status_lag_s + 0.12, status_lag_source="xcorr")
+    kept, check = guard_latencies(old, bad, ep.status, ep.tags, t, cfg)
+    assert not check.accepted
+    assert check.shift_rms_mm > 10 * check.sd_rms_mm  # ~0.12 s at tens of mm/s: millimetres
+    assert kept.status_lag_s == old.status_lag_s and kept.status_lag_source == "nominal"
+    assert any("rejected" in w for w in kept.warnings)
+    small = replace(old, camera_latency_s=old.camera_latency_s + 0.001)
+    taken, check = guard_latencies(old, small, ep.status, ep.tags, t, cfg)
+    assert check.accepted and check.shift_rms_mm <= check.sd_rms_mm
+    assert taken.camera_latency_s == small.camera_latency_s
+    same, check = guard_latencies(old, old, ep.status, ep.tags, t, cfg)
+    assert check.accepted and check.shift_rms_mm == 0.0 and same == old

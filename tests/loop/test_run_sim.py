@@ -46,9 +46,13 @@ def test_short_active_run_stores_everything(small_config, tmp_path) -> None:
     assert 0.9 <= summary["duty_cycle"] <= 1.0
 
 
-def test_aligned_positions_match_the_truth(small_config, tmp_path) -> None:
-    """The online Kalman positions of the training samples against the simulator's truth."""
-    from hapctl.loop import engine
+@pytest.mark.parametrize("strategy", ["active", "uniform", "random", "raster"])
+def test_labels_match_the_truth_on_every_episode(strategy, small_config, tmp_path) -> None:
+    """Every episode (at least three) of every strategy: the reported label error (aligned
+    positions of the training samples against where the carriage truly was when each reading
+    was taken) is small, and agrees with a second measure, the truth path interpolated at the
+    samples' own times. The defect this guards against showed only from episode 1 on, and only
+    for planner-driven episodes: labels 120 ms ahead, 7.7 mm rms."""
     from hapctl.loop.plants import SimPlant
 
     truths = []
@@ -58,26 +62,28 @@ def test_aligned_positions_match_the_truth(small_config, tmp_path) -> None:
         truths.append(self.truth())
         original(self)
 
-    cfg = load_run_config(small_config("uniform", 600.0))
+    cfg = load_run_config(small_config(strategy, 1300.0, seed=1))
     try:
         SimPlant.close = keep_truth  # type: ignore[method-assign]
-        run_sim("leaf", cfg, tmp_path / "run", quiet=True)
+        summary = run_sim("acrylic_shapes", cfg, tmp_path / "run", quiet=True)
     finally:
         SimPlant.close = original  # type: ignore[method-assign]
     t, x, y = truths[-1]
     run = load(tmp_path / "run")
-    errs = []
+    assert len(run.episodes) >= 3
+    assert summary["label_error_rms_mm"] == [ep.metrics["label_error_rms_mm"] for ep in run.episodes]
     for ep in run.episodes:
         s = ep.samples
         u = s["usable"]
-        tx = np.interp(s["t_host_s"][u], t, x)
-        ty = np.interp(s["t_host_s"][u], t, y)
-        errs.append(np.hypot(s["c"][u, 0] - tx, s["c"][u, 1] - ty))
-    err = np.concatenate(errs)
-    assert len(err) > 500
-    rms = float(np.sqrt(np.mean(err**2)))
-    assert rms < 0.5, f"aligned positions are {rms:.3f} mm rms from the truth"
-    assert engine.TACTILE_HZ == 100.0
+        assert u.sum() > 100
+        err = np.hypot(s["c"][u, 0] - np.interp(s["t_host_s"][u], t, x),
+                       s["c"][u, 1] - np.interp(s["t_host_s"][u], t, y))
+        at_own_time = float(np.sqrt(np.mean(err**2)))
+        reported = ep.metrics["label_error_rms_mm"]
+        assert reported < 0.3, f"episode {ep.metrics['episode']}: labels {reported:.2f} mm rms off"
+        assert at_own_time < 0.3
+        assert abs(reported - at_own_time) < 0.1  # the BioTac clock puts samples at their time
+        assert ep.metrics["latency_accepted"]
 
 
 @pytest.mark.parametrize("strategy", ["uniform", "random", "raster"])
