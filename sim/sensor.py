@@ -419,6 +419,10 @@ class BioTacModel:
         tn[:, 2] = 0.0
         self._tangent = tn  # horizontal part of each electrode normal, scene frame
 
+    def reseed_noise(self, rng: np.random.Generator) -> None:
+        """Draw the noise, glitches and drift walk from `rng` from now on (the unit stays)."""
+        self._rng = rng
+
     def drift(self, t_s: float) -> np.ndarray:
         """Advance the thermal drift to `t_s` and return it (counts per electrode)."""
         c = self.config

@@ -272,7 +272,11 @@ class World:
     Drive it in lockstep: `step(x_mm, y_mm)` once per physics step with the carriage setpoint;
     `poll_tactile()` and `poll_frames()` return what completed since the last call."""
 
-    def __init__(self, scene: Scene, config: WorldConfig | None = None, seed: int = 0) -> None:
+    def __init__(self, scene: Scene, config: WorldConfig | None = None, seed: int = 0,
+                 noise_seed: int | None = None) -> None:
+        """`seed` fixes everything random, the BioTac unit (baselines, gains) included;
+        `noise_seed`, when given, draws the same unit's noise and drift from another stream
+        (a second pass of the same sensor over the same path, with independent noise)."""
         import pybullet as p
 
         if not isinstance(scene, Scene):
@@ -289,6 +293,10 @@ class World:
         r_sensor, r_camera, r_drop, r_tclock, r_cclock = (np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(5))
         self.finger = cfg.finger
         self.sensor = BioTacModel(cfg.sensor, cfg.finger, r_sensor)
+        if noise_seed is not None:
+            if isinstance(noise_seed, bool) or not isinstance(noise_seed, int | np.integer) or noise_seed < 0:
+                raise WorldConfigError(f"noise_seed: expected a non-negative integer, got {noise_seed!r}")
+            self.sensor.reseed_noise(np.random.default_rng(np.random.SeedSequence([self.seed, int(noise_seed), 7919])))
         self.tactile_clock = DeviceClock(cfg.tactile_clock, r_tclock)
         self.camera_clock = DeviceClock(cfg.camera_clock, r_cclock)
         self._rng_drop = r_drop

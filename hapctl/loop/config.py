@@ -21,6 +21,13 @@ class LoopConfig:
     lawnmower path."""
     budget_mm: float = 20_000.0
     """Total path length of the run (mm); the last episode is cut where the budget runs out."""
+    budget_s: float = 0.0
+    """Time budget of the run (s of episodes, as the gantry ran them); 0: none. With both, the
+    run ends at whichever is spent first: set `budget_mm` high for an equal-time protocol."""
+    vmax_mm_s: float = 0.0
+    """Speed limit of every plan, per axis (mm/s); 0: the gantry's own. Never above the gantry's."""
+    amax_mm_s2: float = 0.0
+    """Acceleration limit of every plan, per axis (mm/s^2); 0: the gantry's own."""
     chunk_s: float = 0.5
     """Plant time between two updates of alignment and training (s)."""
     plan_lead: float = 0.5
@@ -44,11 +51,21 @@ class LoopConfig:
     """Half-width of the normalisation range around the rest value of each electrode (counts):
     pressing lowers a BioTac's electrode counts and lifting off raises them, each by up to about
     the ~1000-count span of the electrode's response."""
+    reference_levels: bool = True
+    """Report the scene's reference levels beside the learning curve (noise floor, ceiling;
+    hapctl.loop.references), computed once per scene, seed and settings and cached."""
+    ceiling_lane_mm: float = 2.0
+    """Lane spacing of the dense raster the ceiling model is trained on (mm)."""
+    ceiling_max_steps: int = 20_000
+    """Most optimiser steps of the ceiling model (it stops earlier when it has converged)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
         check(self.strategy in STRATEGIES, "loop.strategy", f"must be one of {', '.join(STRATEGIES)}")
         check(self.budget_mm > 0, "loop.budget_mm", "must be positive")
+        check(self.budget_s >= 0, "loop.budget_s", "must not be negative (0: no time budget)")
+        check(self.vmax_mm_s >= 0, "loop.vmax_mm_s", "must not be negative (0: the gantry's)")
+        check(self.amax_mm_s2 >= 0, "loop.amax_mm_s2", "must not be negative (0: the gantry's)")
         check(0 < self.chunk_s <= 10.0, "loop.chunk_s", "must be in (0, 10] s")
         check(0.0 <= self.plan_lead < 1.0, "loop.plan_lead", "must be in [0, 1)")
         check(self.entropy_cells >= 4, "loop.entropy_cells", "must be at least 4")
@@ -59,3 +76,5 @@ class LoopConfig:
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
         check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")
+        check(self.ceiling_lane_mm > 0, "loop.ceiling_lane_mm", "must be positive")
+        check(self.ceiling_max_steps >= 1, "loop.ceiling_max_steps", "must be at least 1")

@@ -28,7 +28,7 @@ import numpy as np
 
 from hapctl.errors import DataError
 from hapctl.loop.config import LoopConfig
-from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate
+from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate, truncate_time
 from hapctl.loop.plants import Plant
 from hapctl.loop.progress import Progress
 from hapctl.loop.salience import salience_auc
@@ -114,6 +114,7 @@ class Components:
     planner: Any  # opt.planner.PlannerConfig (horizon and knots fix the episode)
     features: np.ndarray | None = None  # ground-truth feature mask over the workspace (sim)
     testset: TestSet | None = None
+    references: Any = None  # hapctl.loop.references.ReferenceLevels of the test set, if known
 
 
 def grid_axes(workspace_mm: tuple[float, float, float, float], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -188,8 +189,8 @@ class Explorer:
         if self.ergodic:
             return self._worker_pool().submit(target, self.workspace, (x, y), (vx, vy),  # type: ignore[arg-type]
                                               self.history)
-        path = min(self.cfg.baseline_speed_mm_s * self.episode_s,
-                   max(self.cfg.budget_mm - self.spent_mm, 1.0))
+        path = min(self.cfg.baseline_speed_mm_s * min(self.episode_s, self.left_s()),
+                   max(self.left_mm(), 1.0))
         return baseline_plan(self.cfg.strategy, path, self.parts.limits, (x, y), self.rng,
                              self.dt_plan)
 
@@ -218,6 +219,11 @@ class Explorer:
             if ts.feature.any():
                 out["test_cond_mse_features"] = float(conditional_mse(model, x[ts.feature], ts.c[ts.feature]))
                 out["test_var_features"] = float(np.mean(np.var(x[ts.feature], axis=0)))
+            ref = self.parts.references
+            if ref is not None:
+                out["explained"] = ref.explained(out["test_cond_mse"])
+                if "test_cond_mse_features" in out:
+                    out["explained_features"] = ref.explained(out["test_cond_mse_features"], True)
         if self.parts.features is not None:
             try:
                 out["salience_auc"] = salience_auc(entropy, self.parts.features)
@@ -252,15 +258,16 @@ class Explorer:
         k = start_episode
         t_start = self.plant.now()
         all_frames: list[Any] = list(self._recent.frames)
-        while self.spent_mm < cfg.budget_mm - 1e-6:
-            plan = truncate(plan, cfg.budget_mm - self.spent_mm)
+        while self.left_mm() > 1e-6 and self.left_s() > 1e-6:
+            plan = truncate_time(truncate(plan, self.left_mm()), self.left_s())
             tr = plan.traj
             while self.plant.gantry.busy():  # plans start from rest where the last one ended
                 self.plant.advance(0.02)
             t_start = self.plant.now()
             self.plant.gantry.follow(tr.t - tr.t[0], tr.x, tr.y)
             t_end = t_start + float(tr.t[-1] - tr.t[0])
-            last_episode = self.spent_mm + plan.path_mm >= cfg.budget_mm - 1e-6
+            last_episode = (plan.path_mm >= self.left_mm() - 1e-6
+                            or float(tr.t[-1] - tr.t[0]) >= self.left_s() - 1e-6)
             wall_ep = time.perf_counter()
             aligner = Aligner(self.parts.align_config, self.clocks)
             prime = self._recent.tail(self.plant.now() - 3.0)
@@ -415,6 +422,14 @@ class Explorer:
             k += 1
         return results
 
+    def left_mm(self) -> float:
+        """Path left in the budget (mm)."""
+        return self.cfg.budget_mm - self.spent_mm
+
+    def left_s(self) -> float:
+        """Time left in the budget (s of episodes as run; infinite without a time budget)."""
+        return self.cfg.budget_s - self.collect_s if self.cfg.budget_s > 0 else math.inf
+
     def _refit_tactile_clock(self, frames: list[Any], span_s: float = 60.0) -> None:
         """Fit the BioTac clock to the frames of the last `span_s` (a few seconds at rest say
         little about drift; the fit sharpens as the run goes on)."""
@@ -509,6 +524,9 @@ def summary_of(metrics: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
         "test_mse_by_episode": [m.get("test_cond_mse") for m in metrics],
         "path_mm_by_episode": [m["cum_path_mm"] for m in metrics],
         "feature_mse_by_episode": [m.get("test_cond_mse_features") for m in metrics],
+        "explained": last.get("explained"),
+        "explained_features": last.get("explained_features"),
+        "explained_features_by_episode": [m.get("explained_features") for m in metrics],
         "label_error_rms_mm": [m.get("label_error_rms_mm") for m in metrics],
         "time_s_by_episode": list(np.cumsum([m["duration_s"] for m in metrics]).tolist()),
         "salience_auc": last.get("salience_auc"),

@@ -47,19 +47,32 @@ class Plan:
                 "ax_mm_s2": tr.ax, "ay_mm_s2": tr.ay}
 
 
-def truncate(plan: Plan, length_mm: float) -> Plan:
-    """The plan cut where its path reaches `length_mm` (the last episode of a budget); the
-    last sample is interpolated on its segment so that the cut path is exactly that long."""
+def _cut(plan: Plan, along: np.ndarray, at: float) -> Plan:
+    """The plan cut where the non-decreasing `along` (one value per sample) reaches `at`, the
+    last sample interpolated on its segment."""
     tr = plan.traj
-    seg = np.hypot(np.diff(tr.x), np.diff(tr.y))
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    if cum[-1] <= length_mm:
+    if not along[-1] > at:
         return plan
-    i = max(1, int(np.searchsorted(cum, length_mm, side="left")))  # cum[i-1] < L <= cum[i]
-    f = (length_mm - cum[i - 1]) / max(seg[i - 1], 1e-12)
+    i = max(1, int(np.searchsorted(along, at, side="left")))  # along[i-1] < at <= along[i]
+    f = (at - along[i - 1]) / max(along[i] - along[i - 1], 1e-12)
     cols = [np.append(a[:i], a[i - 1] + f * (a[i] - a[i - 1]))
             for a in (tr.t, tr.x, tr.y, tr.vx, tr.vy, tr.ax, tr.ay)]
     return Plan(type(tr)(*cols), plan.solve_s, plan.iterations, plan.status, dict(plan.metrics))
+
+
+def truncate(plan: Plan, length_mm: float) -> Plan:
+    """The plan cut where its path reaches `length_mm` (the last episode of a path budget), so
+    that the cut path is exactly that long."""
+    tr = plan.traj
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(tr.x), np.diff(tr.y)))])
+    return _cut(plan, cum, length_mm)
+
+
+def truncate_time(plan: Plan, duration_s: float) -> Plan:
+    """The plan cut `duration_s` after its start (the last episode of a time budget)."""
+    if not math.isfinite(duration_s):
+        return plan
+    return _cut(plan, plan.traj.t - plan.traj.t[0], duration_s)
 
 
 def baseline_plan(kind: str, path_mm: float, limits: Any, start_mm: tuple[float, float],

@@ -53,11 +53,11 @@ class SimPlant:
 
     @classmethod
     def create(cls, scene: Any, world_config: Any = None, seed: int = 0,
-               gantry_config: Any = None) -> SimPlant:
+               gantry_config: Any = None, noise_seed: int | None = None) -> SimPlant:
         from sim.devices import SimRig
         from sim.world import World
 
-        world = World(scene, world_config, seed=seed)
+        world = World(scene, world_config, seed=seed, noise_seed=noise_seed)
         return cls(SimRig(world, gantry=gantry_config, seed=seed))
 
     @property

@@ -135,13 +135,23 @@ def with_loop_overrides(cfg: RunConfig, **loop_overrides: Any) -> RunConfig:
         raise ConfigError(str(exc)) from exc
 
 
-def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any = None) -> Any:
+def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any = None,
+            loop: LoopConfig | None = None) -> Any:
+    """The plans' limits: the gantry's (the slower axis), or `[loop] vmax_mm_s`, `amax_mm_s2`
+    where they are set, which may not exceed the gantry's."""
     from opt.limits import Limits
 
     vmax, amax = 120.0, 500.0
     if world_or_gantry is not None:
         lim = world_or_gantry.limits
         vmax, amax = min(lim.vmax_mm_s), min(lim.amax_mm_s2)
+    if loop is not None:
+        for name, value, cap in (("vmax_mm_s", loop.vmax_mm_s, vmax),
+                                 ("amax_mm_s2", loop.amax_mm_s2, amax)):
+            if value > cap * (1 + 1e-9):
+                raise ConfigError(f"loop.{name}: {value:g} is above the gantry's {cap:g}")
+        vmax = loop.vmax_mm_s or vmax
+        amax = loop.amax_mm_s2 or amax
     return Limits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace=workspace)
 
 
@@ -212,7 +222,7 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
         xs, ys = grid_axes(workspace, lc.entropy_cells)  # type: ignore[arg-type]
         gx, gy = np.meshgrid(xs, ys)
         features = fmap.sample(gx, gy, "salient", radius_mm=lc.feature_radius_mm)
-        limits = _limits(workspace, plant.gantry)  # type: ignore[arg-type]
+        limits = _limits(workspace, plant.gantry, lc)  # type: ignore[arg-type]
         trainer = OnlineTrainer(cfg.model, seed=lc.seed)
         parts = Components(trainer, cfg.align, limits, cfg.planner, features, testset)
         explorer = Explorer(plant, lc, parts, store, progress)
@@ -222,13 +232,22 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
             if explorer.spent_mm >= lc.budget_mm - 1e-6:
                 summary = store.run().summary or {}
                 return dict(summary)
+        else:
+            explorer.calibrate()
+        if lc.reference_levels:
+            from hapctl.loop.references import cached_reference_levels
+
+            progress.update(phase="reference levels")
+            parts.references = cached_reference_levels(scene, cfg.sim, lc.seed, lc, cfg.model,
+                                                       explorer.tare, testset)
         with progress:
             results = explorer.run(start_episode=start)
         run = store.run()
         summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0)
         summary.update({"strategy": lc.strategy, "scene": scene.name, "seed": lc.seed,
                         "budget_mm": lc.budget_mm, "run_dir": str(Path(out_dir)),
-                        "episodes_this_session": len(results)})
+                        "episodes_this_session": len(results),
+                        "references": (parts.references.to_dict() if parts.references else None)})
         store.write_summary(summary)
         return summary
     finally:

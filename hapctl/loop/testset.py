@@ -48,11 +48,12 @@ def windows_from_frames(seq: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 
 def raster_lanes(workspace_mm: tuple[float, float, float, float], lane_mm: float,
-                 margin_mm: float = 0.5) -> np.ndarray:
-    """Corner points of a lawnmower over the workspace: lanes along x, `lane_mm` apart in y."""
+                 margin_mm: float = 0.5, offset_mm: float = 0.0) -> np.ndarray:
+    """Corner points of a lawnmower over the workspace: lanes along x, `lane_mm` apart in y
+    (the first `offset_mm` above the lowest)."""
     x0, y0, x1, y1 = workspace_mm
     xa, xb = x0 + margin_mm, x1 - margin_mm
-    ys = np.arange(y0 + margin_mm, y1 - margin_mm + 1e-9, lane_mm)
+    ys = np.arange(y0 + margin_mm + offset_mm, y1 - margin_mm + 1e-9, lane_mm)
     pts = []
     for i, y in enumerate(ys):
         a, b = (xa, xb) if i % 2 == 0 else (xb, xa)
@@ -61,13 +62,15 @@ def raster_lanes(workspace_mm: tuple[float, float, float, float], lane_mm: float
 
 
 def collect_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
-                        speed_mm_s: float, feature_radius_mm: float) -> TestSet:
-    """Run the raster pass in a fresh lockstep simulator and window its readings."""
+                        speed_mm_s: float, feature_radius_mm: float, noise_seed: int | None = None,
+                        offset_mm: float = 0.0) -> TestSet:
+    """Run the raster pass in a fresh lockstep simulator and window its readings. With
+    `noise_seed` the same BioTac unit reads with independent noise (sim.world.World)."""
     from hapctl.loop.plants import SimPlant
 
-    plant = SimPlant.create(scene, world_config, seed=seed)
+    plant = SimPlant.create(scene, world_config, seed=seed, noise_seed=noise_seed)
     try:
-        pts = raster_lanes(scene.workspace_mm, lane_mm)
+        pts = raster_lanes(scene.workspace_mm, lane_mm, offset_mm=offset_mm)
         feed = speed_mm_s * 60.0
         gantry = plant.gantry
         gantry.move_to(float(pts[0, 0]), float(pts[0, 1]), feed)
@@ -102,30 +105,39 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "hapctl"
 
 
+def scene_digest(scene: Any) -> str:
+    """A digest of what a scene is (heights and materials), for cache keys."""
+    return hashlib.sha256(np.ascontiguousarray(scene.height_mm).tobytes()
+                          + np.ascontiguousarray(scene.material).tobytes()).hexdigest()
+
+
+def cache_key(**parts: Any) -> str:
+    """A short digest of `parts` (JSON, sorted keys)."""
+    text = json.dumps(parts, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def cached_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
                        speed_mm_s: float, feature_radius_mm: float,
-                       directory: Path | None = None) -> TestSet:
+                       directory: Path | None = None, noise_seed: int | None = None,
+                       offset_mm: float = 0.0) -> TestSet:
     """`collect_sim_testset`, cached by scene content, seed and every setting that shapes it."""
     from hapctl.config import to_mapping
 
-    key = json.dumps(
-        {
-            "scene": hashlib.sha256(np.ascontiguousarray(scene.height_mm).tobytes()
-                                    + np.ascontiguousarray(scene.material).tobytes()).hexdigest(),
-            "workspace": list(scene.workspace_mm),
-            "world": to_mapping(world_config) if world_config is not None else None,
-            "seed": seed, "lane_mm": lane_mm, "speed_mm_s": speed_mm_s,
-            "feature_radius_mm": feature_radius_mm, "format": 1,
-        },
-        sort_keys=True, default=str,
-    )
-    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+    extra = {} if noise_seed is None and offset_mm == 0.0 else {"noise_seed": noise_seed,
+                                                                "offset_mm": offset_mm}
+    digest = cache_key(
+        scene=scene_digest(scene), workspace=list(scene.workspace_mm),
+        world=to_mapping(world_config) if world_config is not None else None,
+        seed=seed, lane_mm=lane_mm, speed_mm_s=speed_mm_s,
+        feature_radius_mm=feature_radius_mm, format=1, **extra)
     folder = (directory or cache_dir()) / "testsets"
     path = folder / f"{scene.name}-{seed}-{digest}.npz"
     if path.exists():
         with np.load(path) as z:
             return TestSet(z["counts"], z["c"], z["feature"])
-    ts = collect_sim_testset(scene, world_config, seed, lane_mm, speed_mm_s, feature_radius_mm)
+    ts = collect_sim_testset(scene, world_config, seed, lane_mm, speed_mm_s, feature_radius_mm,
+                             noise_seed, offset_mm)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
     np.savez(tmp, counts=ts.counts, c=ts.c, feature=ts.feature)

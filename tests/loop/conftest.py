@@ -15,6 +15,7 @@ test_lane_mm = 24.0
 test_speed_mm_s = 100.0
 entropy_cells = 24
 latents = 4
+reference_levels = false
 
 [planner]
 horizon_s = 6.0

@@ -135,3 +135,56 @@ def test_bad_config_field_is_named(tmp_path, capsys) -> None:
     code = main(["sim", "run", "--out", str(tmp_path / "r"), "--config", str(bad)])
     err = capsys.readouterr().err
     assert code == 2 and "loop.budgte_mm" in err
+
+
+def test_a_time_budget_ends_the_run_at_equal_time(small_config, tmp_path) -> None:
+    """Equal time: with `budget_s` the run stops when its episodes have run that long (the
+    last plan cut in time), whatever path that took; the path budget is not reached."""
+    path = small_config("random", 50_000.0)
+    path.write_text(path.read_text().replace("[loop]\n", "[loop]\nbudget_s = 14.0\n"))
+    summary = run_sim("leaf", load_run_config(path), tmp_path / "t", quiet=True)
+    run = load(tmp_path / "t")
+    ran = [ep.metrics["duration_s"] for ep in run.episodes]
+    last_plan = run.episodes[-1].plan["t_s"]
+    assert len(ran) >= 3
+    # the last plan is cut to the time left; the gantry then comes to rest
+    assert float(last_plan[-1] - last_plan[0]) == pytest.approx(14.0 - sum(ran[:-1]), abs=0.02)
+    assert summary["time_s_by_episode"][-1] == pytest.approx(14.0, abs=0.5)
+    assert summary["path_mm"] < 0.1 * 50_000.0
+
+
+def test_truncation_in_path_and_in_time() -> None:
+    from hapctl.loop.planning import Plan, truncate, truncate_time
+    from opt.trajectory import Trajectory
+
+    t = np.linspace(0.0, 10.0, 101)
+    x = 3.0 * t  # 3 mm/s along x: 30 mm in 10 s
+    zeros = np.zeros_like(t)
+    plan = Plan(Trajectory(t, x, zeros, np.full_like(t, 3.0), zeros, zeros, zeros), 0.0, 0, "", {})
+    cut = truncate(plan, 12.34)
+    assert cut.path_mm == pytest.approx(12.34, abs=1e-9)
+    assert cut.traj.t[-1] == pytest.approx(12.34 / 3.0)
+    cut = truncate_time(plan, 2.5)
+    assert cut.traj.t[-1] == pytest.approx(2.5) and cut.path_mm == pytest.approx(7.5)
+    assert truncate_time(plan, 20.0) is plan and truncate(plan, 31.0) is plan
+    assert truncate_time(plan, math.inf) is plan
+
+
+def test_plan_limits_are_configuration_and_capped_by_the_gantry(small_config, tmp_path) -> None:
+    from hapctl.errors import ConfigError
+    from hapctl.loop.run import _limits
+
+    lc = load_run_config(small_config("random", 500.0)).loop
+    from dataclasses import replace
+
+    class Gantry:
+        class limits:
+            vmax_mm_s, amax_mm_s2 = (120.0, 150.0), (500.0, 600.0)
+
+    ws = (0.0, 0.0, 145.0, 145.0)
+    lim = _limits(ws, Gantry, lc)
+    assert (lim.vmax_mm_s, lim.amax_mm_s2) == (120.0, 500.0)
+    lim = _limits(ws, Gantry, replace(lc, vmax_mm_s=60.0))
+    assert (lim.vmax_mm_s, lim.amax_mm_s2) == (60.0, 500.0)
+    with pytest.raises(ConfigError, match="vmax_mm_s: 130 is above the gantry's 120"):
+        _limits(ws, Gantry, replace(lc, vmax_mm_s=130.0))

@@ -1,0 +1,174 @@
+"""Reference levels of a scene's test set: what a learning curve is read against.
+
+- `test_var`: the variance of the normalised test data, averaged over the 57 values: the MSE of
+  predicting every sample by the test set's mean;
+- `noise_floor`: the irreducible part: the same raster run again by the same BioTac unit with
+  independent noise (`sim.world.World(noise_seed=...)`), half the mean squared difference of the
+  two passes, window by window (the physics is deterministic, so the windows pair up by index);
+- `ceiling_mse`: the CVAE of the run's `[model]` trained offline to convergence on an
+  independent dense raster of the scene (lanes `ceiling_lane_mm` apart, midway between the test
+  lanes, independent noise), evaluated on the test set like the run's model: what this model
+  family does with ample data.
+
+Each comes overall and on the feature cells (`*_features`). `explained(mse, ...)` is the share of
+the explainable variance a model explains: (test_var - mse) / (test_var - noise_floor).
+
+Levels depend on the run's tare (the normalisation); they are cached with the test set, keyed by
+everything that shapes them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hapctl.errors import DataError
+from hapctl.loop.testset import TestSet, cache_dir, cache_key, cached_sim_testset, scene_digest
+
+NOISE_SEED = 1  # the second pass's noise stream (any seed other than none)
+CEILING_NOISE_SEED = 2
+
+
+@dataclass(frozen=True)
+class ReferenceLevels:
+    test_var: float
+    noise_floor: float
+    ceiling_mse: float
+    test_var_features: float
+    noise_floor_features: float
+    ceiling_mse_features: float
+    ceiling_steps: int = 0
+    ceiling_samples: int = 0
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: (float(v) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+
+    def explained(self, mse: float, features: bool = False) -> float:
+        """(test_var - mse) / (test_var - noise_floor), overall or on the feature cells."""
+        return explained(mse, *(self.test_var_features, self.noise_floor_features) if features
+                         else (self.test_var, self.noise_floor))
+
+
+def explained(mse: float, test_var: float, noise_floor: float) -> float:
+    """Share of the explainable variance explained: 0 = the mean's MSE, 1 = the noise floor."""
+    span = test_var - noise_floor
+    if not (math.isfinite(mse) and math.isfinite(span)) or span <= 0:
+        return math.nan
+    return float((test_var - mse) / span)
+
+
+def data_variance(x: np.ndarray) -> float:
+    """Mean over the values of each value's variance: the MSE of predicting the mean."""
+    if len(x) < 2:
+        return math.nan
+    return float(np.mean(np.var(np.asarray(x, dtype=np.float64), axis=0)))
+
+
+def noise_floor(x_a: np.ndarray, x_b: np.ndarray) -> float:
+    """Half the mean squared difference of two passes with independent noise: for
+    x = f + e with e independent in the two passes, E (x_a - x_b)^2 / 2 = var(e)."""
+    if x_a.shape != x_b.shape:
+        raise DataError(f"the two passes differ in shape: {x_a.shape} and {x_b.shape}")
+    if len(x_a) == 0:
+        return math.nan
+    d = np.asarray(x_a, dtype=np.float64) - np.asarray(x_b, dtype=np.float64)
+    return float(0.5 * np.mean(d * d))
+
+
+def paired(a: TestSet, b: TestSet) -> tuple[np.ndarray, np.ndarray]:
+    """Indices pairing the windows of two passes of one raster (same positions to 0.01 mm)."""
+    n = min(len(a), len(b))
+    if n == 0:
+        raise DataError("a pass of the test raster has no windows")
+    same = np.all(np.abs(a.c[:n] - b.c[:n]) < 1e-2, axis=1)
+    if same.mean() < 0.99:
+        raise DataError("the two passes of the test raster did not follow the same path "
+                        f"({100 * (1 - same.mean()):.1f} % of the windows differ)")
+    idx = np.flatnonzero(same)
+    return idx, idx
+
+
+def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int,
+                         max_steps: int, check_every: int = 500, patience: int = 4,
+                         ) -> tuple[Any, int]:
+    """Train a fresh CVAE offline on (x, c) until the conditional MSE of a held-out tenth stops
+    improving (`patience` checks without a new best); returns the best model and its steps."""
+    from hapctl.model import conditional_mse
+    from hapctl.model.train import OnlineTrainer
+
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(x))
+    n_val = max(len(x) // 10, 1)
+    val, fit = order[:n_val], order[n_val:]
+    trainer = OnlineTrainer(model_config, seed=seed)
+    trainer.add(x[fit], c[fit])
+    best, best_state, best_steps, since = math.inf, None, 0, 0
+    while trainer.steps < max_steps and since < patience:
+        trainer.train_steps(check_every)
+        m = trainer.model_copy()
+        score = float(conditional_mse(m, x[val], c[val]))
+        if score < best * (1 - 1e-3):
+            best, best_state, best_steps, since = score, m, trainer.steps, 0
+        else:
+            since += 1
+    return (best_state if best_state is not None else trainer.model_copy()), best_steps
+
+
+def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet, normalise: Any,
+                   model_config: Any, seed: int, max_steps: int) -> ReferenceLevels:
+    """The levels from the test set, its repeat and the dense training raster (raw counts)."""
+    from hapctl.model import conditional_mse
+
+    x = test.x(normalise)
+    ia, ib = paired(test, repeat)
+    xr = repeat.x(normalise)
+    f = test.feature
+    fa = f[ia]
+    model, steps = train_to_convergence(model_config, dense.x(normalise), dense.c, seed, max_steps)
+    per = np.asarray(conditional_mse(model, x, test.c, reduction="none"))
+    return ReferenceLevels(
+        test_var=data_variance(x), noise_floor=noise_floor(x[ia], xr[ib]),
+        ceiling_mse=float(per.mean()),
+        test_var_features=data_variance(x[f]) if f.any() else math.nan,
+        noise_floor_features=noise_floor(x[ia][fa], xr[ib][fa]) if fa.any() else math.nan,
+        ceiling_mse_features=float(per[f].mean()) if f.any() else math.nan,
+        ceiling_steps=int(steps), ceiling_samples=len(dense))
+
+
+def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any, model_config: Any,
+                            tare: Any, test: TestSet, directory: Path | None = None,
+                            ) -> ReferenceLevels:
+    """`compute_levels` for a simulated run, its passes and the result cached (the passes as
+    test sets, the levels as JSON keyed by the tare and the model too)."""
+    import json
+
+    from hapctl.config import to_mapping
+
+    kw = dict(directory=directory)
+    repeat = cached_sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
+                                loop.feature_radius_mm, noise_seed=NOISE_SEED, **kw)
+    lane = loop.ceiling_lane_mm
+    dense = cached_sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
+                               loop.feature_radius_mm, noise_seed=CEILING_NOISE_SEED,
+                               offset_mm=lane / 2, **kw)
+    digest = cache_key(
+        scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
+        seed=seed, lane=loop.test_lane_mm, speed=loop.test_speed_mm_s,
+        radius=loop.feature_radius_mm, ceiling_lane=lane, steps=loop.ceiling_max_steps,
+        model=to_mapping(model_config), tare=tare.to_mapping(), format=1)
+    folder = (directory or cache_dir()) / "levels"
+    path = folder / f"{scene.name}-{seed}-{digest}.json"
+    if path.exists():
+        return ReferenceLevels(**json.loads(path.read_text()))
+    levels = compute_levels(test, repeat, dense, tare.normalise, model_config, seed,
+                            loop.ceiling_max_steps)
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(levels.to_dict(), indent=1))
+    os.replace(tmp, path)
+    return levels
