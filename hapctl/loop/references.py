@@ -149,13 +149,12 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
 
     from hapctl.config import to_mapping
 
-    kw = dict(directory=directory)
     repeat = cached_sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
-                                loop.feature_radius_mm, noise_seed=NOISE_SEED, **kw)
+                                loop.feature_radius_mm, directory, noise_seed=NOISE_SEED)
     lane = loop.ceiling_lane_mm
     dense = cached_sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
-                               loop.feature_radius_mm, noise_seed=CEILING_NOISE_SEED,
-                               offset_mm=lane / 2, **kw)
+                               loop.feature_radius_mm, directory, noise_seed=CEILING_NOISE_SEED,
+                               offset_mm=lane / 2)
     digest = cache_key(
         scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
         seed=seed, lane=loop.test_lane_mm, speed=loop.test_speed_mm_s,
