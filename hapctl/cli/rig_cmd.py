@@ -15,6 +15,7 @@ import typer
 
 from hapctl.cli.common import parse_floats, print_json
 from hapctl.errors import ConfigError, DataError
+from hapctl.loop.config import STRATEGIES
 
 app = typer.Typer(help="The physical rig: check, calibrate, follow, run.", no_args_is_help=True)
 
@@ -252,7 +253,7 @@ app.command("calibrate")(calibrate)
 def run(
     config: Path = typer.Option(..., "--config", help="TOML file: the rig table (ports, camera, calibration) and the loop, model, align, planner tables."),
     out: Path = typer.Option(..., "--out", help="Run directory to create (or to continue with --resume)."),
-    strategy: str | None = typer.Option(None, "--strategy", help="active | uniform | random | raster (default: the config's, active)."),
+    strategy: str | None = typer.Option(None, "--strategy", help=f"{' | '.join(STRATEGIES)} (default: the config's, active)."),
     budget_mm: float | None = typer.Option(None, "--budget-mm", help="Path length every strategy spends (mm; default: the config's)."),
     seed: int | None = typer.Option(None, "--seed", help="Seed of the model and the baselines (default: the config's)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last completed episode."),

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from hapctl.loop.config import STRATEGIES
+
 app = typer.Typer(help="Simulator: run a simulated exploration, serve a virtual rig.", no_args_is_help=True)
 
 
@@ -55,7 +57,7 @@ def serve(
 @app.command("run")
 def run_cmd(
     scene: str = typer.Option("leaf", "--scene", help="Built-in scene name or a scene file (.yaml/.png)."),
-    strategy: str = typer.Option(None, "--strategy", help="active | uniform | random | raster (default: the config's, active)."),
+    strategy: str = typer.Option(None, "--strategy", help=f"{' | '.join(STRATEGIES)} (default: the config's, active)."),
     budget_mm: float = typer.Option(None, "--budget-mm", help="Path length every strategy spends (mm; default: the config's)."),
     seed: int = typer.Option(None, "--seed", help="Seed of the world, the model and the baselines (default: the config's)."),
     out: Path = typer.Option(..., "--out", help="Run directory to create (or to continue with --resume)."),

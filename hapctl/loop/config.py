@@ -7,8 +7,9 @@ from typing import Literal
 
 from hapctl.config import check
 
-Strategy = Literal["active", "uniform", "random", "raster"]
-STRATEGIES: tuple[str, ...] = ("active", "uniform", "random", "raster")
+Strategy = Literal["active", "epistemic", "uniform", "random", "raster"]
+STRATEGIES: tuple[str, ...] = ("active", "epistemic", "uniform", "random", "raster")
+ERGODIC: tuple[str, ...] = ("active", "epistemic", "uniform")  # planned by the ergodic planner
 
 
 @dataclass(frozen=True)
@@ -16,9 +17,11 @@ class LoopConfig:
     """How a run explores. Every strategy spends the same path budget under the same limits."""
 
     strategy: Strategy = "active"
-    """active: plan on the model's entropy (the paper); uniform: ergodic coverage of a uniform
-    target (the same machinery without the model's feedback); random: a random walk; raster: a
-    lawnmower path."""
+    """active: plan on the entropy of the decoder's output (the paper; aleatoric: high where the
+    signal is irreducibly variable); epistemic: plan on the model's own uncertainty, the spread of
+    its prediction over dropout masks (high where data is missing); uniform: ergodic coverage of a
+    uniform target (the same machinery without the model's feedback); random: a random walk;
+    raster: a lawnmower path."""
     budget_mm: float = 20_000.0
     """Total path length of the run (mm); the last episode is cut where the budget runs out."""
     budget_s: float = 0.0
@@ -36,6 +39,8 @@ class LoopConfig:
     """Cells per axis of the entropy map and of the planner's target."""
     latents: int = 8
     """Latent vectors averaged in each entropy map (drawn from the preceding round's data)."""
+    epistemic_passes: int = 16
+    """Dropout masks whose spread makes the `epistemic` strategy's map."""
     exploration_floor: float = 0.05
     """Least share of the target's mass on the low-entropy part of the scene."""
     baseline_speed_mm_s: float = 60.0
@@ -70,6 +75,7 @@ class LoopConfig:
         check(0.0 <= self.plan_lead < 1.0, "loop.plan_lead", "must be in [0, 1)")
         check(self.entropy_cells >= 4, "loop.entropy_cells", "must be at least 4")
         check(self.latents >= 1, "loop.latents", "must be at least 1")
+        check(self.epistemic_passes >= 2, "loop.epistemic_passes", "must be at least 2")
         check(0.0 <= self.exploration_floor < 1.0, "loop.exploration_floor", "must be in [0, 1)")
         check(self.baseline_speed_mm_s > 0, "loop.baseline_speed_mm_s", "must be positive")
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from hapctl.errors import DataError
-from hapctl.loop.config import LoopConfig
+from hapctl.loop.config import ERGODIC, LoopConfig
 from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate, truncate_time
 from hapctl.loop.plants import Plant
 from hapctl.loop.progress import Progress
@@ -176,7 +176,7 @@ class Explorer:
     # -- planning -------------------------------------------------------------------------
     @property
     def ergodic(self) -> bool:
-        return self.cfg.strategy in ("active", "uniform")
+        return self.cfg.strategy in ERGODIC
 
     def _worker_pool(self) -> ErgodicWorker:
         if self._worker is None:
@@ -195,14 +195,28 @@ class Explorer:
                              self.dt_plan)
 
     def current_target(self, x_recent: np.ndarray | None, c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """(target, entropy) on the entropy grid: the model's map for `active`, uniform else."""
-        from hapctl.model import entropy_map, latents_from_data, target_from_entropy, uniform_target
+        """(target, entropy) on the entropy grid: the target from the model's entropy map for
+        `active`, from its epistemic map for `epistemic`, uniform else; the entropy map always
+        (the salience of what the model has learned)."""
+        from hapctl.model import (
+            entropy_map,
+            epistemic_map,
+            latents_from_data,
+            target_from_entropy,
+            uniform_target,
+        )
 
         model = self.parts.trainer.model
         latents = latents_from_data(model, x_recent, c_recent, self.cfg.latents, self.rng)
         ent = entropy_map(model, self.xs, self.ys, latents)
-        if self.cfg.strategy == "active" and self.parts.trainer.n_samples > 0:
-            return target_from_entropy(ent, floor=self.cfg.exploration_floor), ent
+        floor = self.cfg.exploration_floor
+        if self.parts.trainer.n_samples > 0:
+            if self.cfg.strategy == "active":
+                return target_from_entropy(ent, floor=floor), ent
+            if self.cfg.strategy == "epistemic":
+                seed = int(self.rng.integers(2**31))
+                spread = epistemic_map(model, self.xs, self.ys, self.cfg.epistemic_passes, seed)
+                return target_from_entropy(spread, floor=floor), ent
         return uniform_target(ent.shape), ent
 
     # -- evaluation -----------------------------------------------------------------------

@@ -17,6 +17,7 @@ _LAZY = {
     "OnlineTrainer": "hapctl.model.train",
     "load_model": "hapctl.model.train",
     "entropy_map": "hapctl.model.entropy",
+    "epistemic_map": "hapctl.model.entropy",
     "latents_from_data": "hapctl.model.entropy",
     "prior_latents": "hapctl.model.entropy",
     "target_from_entropy": "hapctl.model.entropy",

@@ -185,6 +185,48 @@ def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.n
     return gaussian_entropy(mean_logvar.numpy(), cfg.data_dim).reshape(ys.size, xs.size)
 
 
+def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int = 16,
+                  seed: int = 0, chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
+    """The model's own uncertainty about its prediction at each grid cell: the variance, over
+    `passes` dropout masks (MC dropout, the training's rate), of the decoder mean at the prior
+    mean latent z = 0 (the conditional prediction the test MSE scores), averaged over the 57
+    values. Shape (ny, nx), rows = y, in normalised units squared.
+
+    Unlike the entropy of the decoder's output (aleatoric: high where the signal itself is
+    variable, however much data there is), this falls where data has pinned the model down.
+    Each pass uses one mask for the whole grid (one sample of the function), drawn from a
+    generator seeded with `seed`; the model's mode is not touched."""
+    import torch
+
+    from hapctl.model.cvae import as_tensor, dropout_masks
+
+    cfg = model.config
+    xs = check_axis(xs_mm, "xs_mm")
+    ys = check_axis(ys_mm, "ys_mm")
+    if passes < 2:
+        raise ConfigError(f"passes must be >= 2 for a spread, got {passes}")
+    if cfg.dropout == 0.0:
+        raise ConfigError("the epistemic map needs a model trained with dropout (model.dropout > 0)")
+    cond = as_tensor(grid_conditions(xs, ys))
+    gen = torch.Generator().manual_seed(int(seed))
+    widths = cfg.widths[::-1]
+    n = cond.shape[0]
+    mean = torch.zeros((n, cfg.data_dim), dtype=torch.float64)
+    sq = torch.zeros((n, cfg.data_dim), dtype=torch.float64)
+    with torch.inference_mode():
+        fc = model.encode_condition(cond)
+        z = torch.zeros((n, cfg.latent_dim), dtype=torch.float32)
+        for _ in range(passes):
+            masks = dropout_masks([(1, w) for w in widths], cfg.dropout, gen)
+            for s in range(0, n, max(1, int(chunk_rows))):
+                out = model._decode(z[s:s + chunk_rows], fc[s:s + chunk_rows], masks)[0].double()
+                mean[s:s + chunk_rows] += out
+                sq[s:s + chunk_rows] += out * out
+    mean /= passes
+    var = (sq / passes - mean * mean).clamp_(min=0.0) * (passes / (passes - 1))
+    return var.mean(dim=1).numpy().reshape(ys.size, xs.size)
+
+
 def uniform_target(shape: tuple[int, int]) -> np.ndarray:
     """The first round's target: equal mass on every cell (sums to 1)."""
     ny, nx = shape
