@@ -231,14 +231,22 @@ def figure_mse(run: Run, dest: Path) -> Path:
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14, top=0.9, wspace=0.25)
     ax = axes[0]
     plotted = False
-    for key, label, style in (("test_recon_mse", "reconstruction", "o-"), ("test_cond_mse", "conditional prediction", "s-")):
+    curves = (("test_recon_mse", "reconstruction", "o-"), ("test_cond_mse", "conditional prediction", "s-"),
+              ("test_cond_mse_features", "conditional, feature cells", "^-"))
+    for key, label, style in curves:
         v = _values(metrics, key)
         if _has(v):
             ok = np.isfinite(v)
             ax.plot(x[ok], v[ok], style, ms=3, label=label)
             plotted = True
+    refs = (run.summary or {}).get("references") or {}
+    for key, label, style in (("test_var", "test variance", "-."), ("ceiling_mse", "ceiling", "--"),
+                              ("noise_floor", "noise floor", ":")):
+        v = refs.get(key)
+        if isinstance(v, int | float) and np.isfinite(v) and v > 0:
+            ax.axhline(v, color="0.4", ls=style, lw=1, label=label)
     if plotted:
-        ax.set_yscale("log" if all(_values(metrics, k)[np.isfinite(_values(metrics, k))].min() > 0 for k in ("test_recon_mse", "test_cond_mse") if _has(_values(metrics, k))) else "linear")
+        ax.set_yscale("log" if all(_values(metrics, k)[np.isfinite(_values(metrics, k))].min() > 0 for k, _, _ in curves if _has(_values(metrics, k))) else "linear")
         ax.set_xlabel(xlabel)
         ax.set_ylabel("test MSE")
         ax.set_title("held-out test MSE", fontsize=10)
@@ -374,7 +382,7 @@ def _html(run: Run, figures: dict[str, Path], sources: list[str]) -> str:
     captions = {
         "scene": "The scene: height map and the ground-truth feature-or-edge mask.",
         "episodes": "Per episode: the target the plan aimed at with the trajectory (top), and the model's entropy map after the episode with the trajectory and the outline of the true features (bottom). Each map is scaled to its own range.",
-        "mse": "Held-out test MSE and salience of the entropy map against cumulative path length.",
+        "mse": "Held-out test MSE and salience of the entropy map against cumulative path length, with the scene's reference levels where known: the test data's variance (predicting the mean), the ceiling (the model trained offline to convergence on a dense raster) and the noise floor (two passes of the test raster with independent noise).",
         "timing": "Timing: planner solve time, training steps and loss, duty cycle, wall time and samples per episode.",
     }
     for name, path in figures.items():

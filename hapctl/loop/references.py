@@ -93,18 +93,33 @@ def paired(a: TestSet, b: TestSet) -> tuple[np.ndarray, np.ndarray]:
     return idx, idx
 
 
+def block_split(n: int, block: int = 200, every: int = 10, guard: int = 2
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(fit, val) indices of `n` windows in time order: every `every`-th block of `block`
+    consecutive windows is held out, and the `guard` windows on each side of a held-out block
+    are dropped, because consecutive windows share readings (a random split would validate on
+    readings the model was fitted to, and never see it overfit)."""
+    k = np.arange(n) // block
+    val = k % every == every - 1
+    near = np.zeros(n, dtype=bool)
+    edges = np.flatnonzero(np.diff(val.astype(np.int8)) != 0)
+    for e in edges:
+        near[max(e - guard + 1, 0): e + guard + 1] = True
+    return np.flatnonzero(~val & ~near), np.flatnonzero(val & ~near)
+
+
 def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int,
                          max_steps: int, check_every: int = 500, patience: int = 4,
                          ) -> tuple[Any, int]:
-    """Train a fresh CVAE offline on (x, c) until the conditional MSE of a held-out tenth stops
-    improving (`patience` checks without a new best); returns the best model and its steps."""
+    """Train a fresh CVAE offline on (x, c), windows in time order, until the conditional MSE
+    on held-out stretches of the path stops improving (`patience` checks without a new best);
+    returns the best model and its steps."""
     from hapctl.model import conditional_mse
     from hapctl.model.train import OnlineTrainer
 
-    rng = np.random.default_rng(seed)
-    order = rng.permutation(len(x))
-    n_val = max(len(x) // 10, 1)
-    val, fit = order[:n_val], order[n_val:]
+    fit, val = block_split(len(x))
+    if len(val) == 0:
+        raise DataError(f"too few windows ({len(x)}) to hold any out for the ceiling")
     trainer = OnlineTrainer(model_config, seed=seed)
     trainer.add(x[fit], c[fit])
     best, best_state, best_steps, since = math.inf, None, 0, 0
@@ -159,7 +174,7 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
         scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
         seed=seed, lane=loop.test_lane_mm, speed=loop.test_speed_mm_s,
         radius=loop.feature_radius_mm, ceiling_lane=lane, steps=loop.ceiling_max_steps,
-        model=to_mapping(model_config), tare=tare.to_mapping(), format=1)
+        model=to_mapping(model_config), tare=tare.to_mapping(), format=2)
     folder = (directory or cache_dir()) / "levels"
     path = folder / f"{scene.name}-{seed}-{digest}.json"
     if path.exists():

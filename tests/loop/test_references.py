@@ -78,3 +78,14 @@ def test_passes_that_did_not_follow_one_path_are_refused() -> None:
         paired(a, b)
     with pytest.raises(DataError, match="shape"):
         noise_floor(np.zeros((3, 57)), np.zeros((4, 57)))
+
+
+def test_the_ceiling_validates_on_stretches_that_share_no_reading_with_its_fit() -> None:
+    from hapctl.loop.references import block_split
+
+    fit, val = block_split(5000)
+    assert len(set(fit) & set(val)) == 0
+    assert 0.07 < len(val) / 5000 < 0.11
+    # a window shares readings with the two before and after it: none of those is fitted
+    near_val = set(np.concatenate([val + d for d in (-2, -1, 1, 2)]).tolist()) - set(val.tolist())
+    assert not near_val & set(fit.tolist())
