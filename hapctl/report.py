@@ -242,9 +242,9 @@ def figure_mse(run: Run, dest: Path) -> Path:
     refs = (run.summary or {}).get("references") or {}
     for key, label, style in (("test_var", "test variance", "-."), ("ceiling_mse", "ceiling", "--"),
                               ("noise_floor", "noise floor", ":")):
-        v = refs.get(key)
-        if isinstance(v, int | float) and np.isfinite(v) and v > 0:
-            ax.axhline(v, color="0.4", ls=style, lw=1, label=label)
+        level = refs.get(key)
+        if isinstance(level, int | float) and np.isfinite(level) and level > 0:
+            ax.axhline(level, color="0.4", ls=style, lw=1, label=label)
     if plotted:
         ax.set_yscale("log" if all(_values(metrics, k)[np.isfinite(_values(metrics, k))].min() > 0 for k, _, _ in curves if _has(_values(metrics, k))) else "linear")
         ax.set_xlabel(xlabel)

@@ -62,12 +62,18 @@ class Samples:
     seq: np.ndarray  # (N,) sequence number of reading i
     flags: np.ndarray  # (N,) bit field, see FLAG_NAMES
     usable: np.ndarray  # (N,) bool: no excluded flag set
+    v: np.ndarray | None = None  # (N, 2) velocity over reading i (mm/s), from the same estimate
 
     def __len__(self) -> int:
         return len(self.t_host_s)
 
-    def training(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x, c) of the usable samples."""
+    def training(self, motion: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(x, c) of the usable samples; with `motion`, c holds the velocity after the position
+        (x_mm, y_mm, vx_mm_s, vy_mm_s)."""
+        if motion:
+            if self.v is None:
+                raise DataError("these samples carry no velocity")
+            return self.x[self.usable], np.column_stack([self.c, self.v])[self.usable]
         return self.x[self.usable], self.c[self.usable]
 
     def flag_counts(self) -> dict[str, int]:
@@ -151,6 +157,10 @@ def make_windows(frames: Iterable[Any] | streams.TactileColumns, estimator: Posi
     cov = np.asarray(cov, dtype=float)
     if c.shape != (len(t), 2) or cov.shape != (len(t), 2, 2):
         raise DataError("the estimator returned positions of the wrong shape")
+    # the velocity over the last reading, as the test passes measure it (one period back)
+    period = cfg.tactile_period_s
+    c_before = np.asarray(estimator.position_at(t - period)[0], dtype=float)
+    v = (c - c_before) / period
     sd = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
     flags[~(sd <= cfg.max_position_sd_mm)] |= COVARIANCE
     span = getattr(estimator, "span_s", None)
@@ -158,4 +168,4 @@ def make_windows(frames: Iterable[Any] | streams.TactileColumns, estimator: Posi
         flags[(t < span[0]) | (t > span[1])] |= EXTRAPOLATED
     usable = (flags & exclude) == 0
     return Samples(x=x, c=c, cov=cov, t_host_s=t, seq=tac.seq[last].copy(), flags=flags,
-                   usable=usable)
+                   usable=usable, v=v)

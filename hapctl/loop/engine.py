@@ -175,6 +175,11 @@ class Explorer:
 
     # -- planning -------------------------------------------------------------------------
     @property
+    def motion(self) -> bool:
+        """Whether the model is conditioned on the velocity too (`[model] motion_condition`)."""
+        return bool(getattr(self.parts.trainer.config, "motion_condition", False))
+
+    @property
     def ergodic(self) -> bool:
         return self.cfg.strategy in ERGODIC
 
@@ -228,10 +233,11 @@ class Explorer:
         model = self.parts.trainer.model
         if ts is not None and len(ts):
             x = ts.x(self.tare.normalise)
-            out["test_recon_mse"] = float(reconstruction_mse(model, x, ts.c))
-            out["test_cond_mse"] = float(conditional_mse(model, x, ts.c))
+            c = ts.conditions(self.motion)
+            out["test_recon_mse"] = float(reconstruction_mse(model, x, c))
+            out["test_cond_mse"] = float(conditional_mse(model, x, c))
             if ts.feature.any():
-                out["test_cond_mse_features"] = float(conditional_mse(model, x[ts.feature], ts.c[ts.feature]))
+                out["test_cond_mse_features"] = float(conditional_mse(model, x[ts.feature], c[ts.feature]))
                 out["test_var_features"] = float(np.mean(np.var(x[ts.feature], axis=0)))
             ref = self.parts.references
             if ref is not None:
@@ -337,7 +343,7 @@ class Explorer:
                                 smp = None
                             if smp is not None:
                                 samples.append(smp)
-                                xs, cs = smp.training()
+                                xs, cs = smp.training(self.motion)
                                 if len(xs):
                                     trainer.add(xs, cs)
                             carry = batch[-2:]
@@ -467,7 +473,7 @@ class Explorer:
         """The usable samples of the current round (for the latents of the entropy map)."""
         if samples:
             xs = np.concatenate([s.x[s.usable] for s in samples])
-            cs = np.concatenate([s.c[s.usable] for s in samples])
+            cs = np.concatenate([s.training(self.motion)[1] for s in samples])
             if len(xs):
                 return xs, cs
         n = self.parts.trainer.n_samples
@@ -483,11 +489,12 @@ class Explorer:
 
 def _concat_samples(samples: list[Any]) -> dict[str, np.ndarray]:
     if not samples:
-        return {"x": np.zeros((0, 57), np.float32), "c": np.zeros((0, 2)),
+        return {"x": np.zeros((0, 57), np.float32), "c": np.zeros((0, 2)), "v": np.zeros((0, 2)),
                 "t_host_s": np.zeros(0), "flags": np.zeros(0, np.int64),
                 "usable": np.zeros(0, bool), "seq": np.zeros(0, np.int64)}
     return {"x": np.concatenate([s.x for s in samples]).astype(np.float32),
             "c": np.concatenate([s.c for s in samples]),
+            "v": np.concatenate([s.v if s.v is not None else np.zeros_like(s.c) for s in samples]),
             "t_host_s": np.concatenate([s.t_host_s for s in samples]),
             "flags": np.concatenate([s.flags for s in samples]),
             "usable": np.concatenate([s.usable for s in samples]),

@@ -139,13 +139,15 @@ def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet, normalise: An
     """The levels from the test set, its repeat and the dense training raster (raw counts)."""
     from hapctl.model import conditional_mse
 
+    motion = bool(getattr(model_config, "motion_condition", False))
     x = test.x(normalise)
     ia, ib = paired(test, repeat)
     xr = repeat.x(normalise)
     f = test.feature
     fa = f[ia]
-    model, steps = train_to_convergence(model_config, dense.x(normalise), dense.c, seed, max_steps)
-    per = np.asarray(conditional_mse(model, x, test.c, reduction="none"))
+    model, steps = train_to_convergence(model_config, dense.x(normalise), dense.conditions(motion),
+                                        seed, max_steps)
+    per = np.asarray(conditional_mse(model, x, test.conditions(motion), reduction="none"))
     return ReferenceLevels(
         test_var=data_variance(x), noise_floor=noise_floor(x[ia], xr[ib]),
         ceiling_mse=float(per.mean()),

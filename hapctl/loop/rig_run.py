@@ -392,7 +392,8 @@ def warm_up(cfg: Any) -> None:
     trainer = OnlineTrainer(cfg.model, seed=0)
     x0, y0, x1, y1 = cfg.model.workspace_mm
     n = 64
-    c = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n)])
+    c = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(y0, y1, n),
+                         np.zeros((n, cfg.model.cond_width - 2))])
     trainer.add(rng.uniform(0.2, 0.8, (n, cfg.model.data_dim)).astype(np.float32), c)
     trainer.train_steps(2)
     xs = np.linspace(x0, x1, 6)

@@ -17,15 +17,18 @@ from typing import Any
 import numpy as np
 
 from hapctl.config import from_mapping, load_toml, to_mapping
-from hapctl.errors import ConfigError
+from hapctl.errors import ConfigError, DataError
 from hapctl.loop.config import LoopConfig
 from hapctl.loop.progress import Progress
 
 
 def _default_model() -> Any:
+    """The CVAE with the velocity in its condition: a BioTac's readings depend on the direction
+    it slides in as much as on where it is (docs/science.md: a model trained on lanes run in
+    one direction predicts lanes run the other way worse than the data's own mean)."""
     from hapctl.model.config import ModelConfig
 
-    return ModelConfig()
+    return ModelConfig(motion_condition=True)
 
 
 def _default_align() -> Any:
@@ -170,7 +173,13 @@ def _restore(explorer: Any, store_run: Any, last: int) -> int:
         if len(s["c"]):
             usable = s["usable"] if "usable" in s else (s["flags"] == 0)
             if np.any(usable):
-                explorer.parts.trainer.add(s["x"][usable], s["c"][usable])
+                c = s["c"]
+                if explorer.motion:
+                    if "v" not in s:
+                        raise DataError(f"episode {e.metrics.get('episode')} has no sample "
+                                        "velocities: it was run without [model] motion_condition")
+                    c = np.column_stack([c, s["v"]])
+                explorer.parts.trainer.add(s["x"][usable], c[usable])
         explorer.history.append((e.plan["t_s"], e.plan["x_mm"], e.plan["y_mm"]))
     align = ep.alignment
     explorer.tare = Tare.from_mapping(align["tare"])

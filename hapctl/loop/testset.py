@@ -32,6 +32,20 @@ class TestSet:
     def __len__(self) -> int:
         return int(self.c.shape[0])
 
+    def velocity(self, period_s: float = 0.01) -> np.ndarray:
+        """(N, 2) mm/s: the velocity over each window's last reading, from the true positions of
+        consecutive windows (the pass keeps every window, one per reading); the first window of
+        the pass takes its successor's."""
+        c = np.asarray(self.c, dtype=np.float64)
+        if len(c) < 2:
+            return np.zeros_like(c)
+        v = np.diff(c, axis=0) / period_s
+        return np.concatenate([v[:1], v])
+
+    def conditions(self, motion: bool) -> np.ndarray:
+        """The model's conditions: positions, with velocities appended when `motion`."""
+        return np.column_stack([self.c, self.velocity()]) if motion else self.c
+
     def x(self, normalise: Any) -> np.ndarray:
         """The (N, 57) normalised inputs, readings concatenated oldest first."""
         n = len(self)

@@ -32,6 +32,8 @@ ARCHITECTURE_FIELDS = (
     "fourier_features",
     "fourier_bandwidth_mm",
     "fourier_seed",
+    "motion_condition",
+    "motion_scale_mm_s",
     "logvar_min",
     "logvar_max",
 )
@@ -72,6 +74,13 @@ class ModelConfig:
     Smaller resolves finer spatial structure; of the order of the sensor's footprint."""
     fourier_seed: int = 0
     """Seed of the random frequencies (stored in the weights as a buffer)."""
+    motion_condition: bool = False
+    """Condition on the sensor's velocity too: c = (x_mm, y_mm, vx_mm_s, vy_mm_s). A BioTac's
+    readings depend on how it slides (skin shear, the tilted fingertip leading or trailing over
+    an edge), not only on where it is; the paper conditions on position alone."""
+    motion_scale_mm_s: float = 60.0
+    """Velocities enter the network divided by this (mm/s); also the speed at which entropy and
+    epistemic maps are evaluated, averaged over `MAP_HEADINGS` directions."""
     kl_weight: float = 1.0
     """Weight beta of the KL term: loss = NLL + beta * KL (per sample, averaged over the batch)."""
     learning_rate: float = 1e-3
@@ -106,6 +115,8 @@ class ModelConfig:
               f"must be 'plain' or 'fourier', got {self.condition_encoding!r}")
         check(math.isfinite(self.fourier_bandwidth_mm) and self.fourier_bandwidth_mm > 0.0,
               "fourier_bandwidth_mm", f"must be positive, got {self.fourier_bandwidth_mm}")
+        check(math.isfinite(self.motion_scale_mm_s) and self.motion_scale_mm_s > 0.0,
+              "motion_scale_mm_s", f"must be positive, got {self.motion_scale_mm_s}")
         check(math.isfinite(self.kl_weight) and self.kl_weight >= 0.0, "kl_weight",
               f"must be >= 0, got {self.kl_weight}")
         check(math.isfinite(self.learning_rate) and self.learning_rate > 0.0, "learning_rate",
@@ -124,9 +135,15 @@ class ModelConfig:
         return tuple(round(self.first_width * self.taper**i) for i in range(self.depth))
 
     @property
+    def cond_width(self) -> int:
+        """Columns of a condition array: the position, and the velocity with `motion_condition`."""
+        return self.cond_dim + (2 if self.motion_condition else 0)
+
+    @property
     def cond_features(self) -> int:
         """Number of values the encoded condition feeds into each half."""
-        return self.cond_dim if self.condition_encoding == "plain" else 2 * self.fourier_features
+        pos = self.cond_dim if self.condition_encoding == "plain" else 2 * self.fourier_features
+        return pos + (2 if self.motion_condition else 0)
 
     def replace(self, **changes: object) -> ModelConfig:
         """A copy with `changes` applied (validated)."""

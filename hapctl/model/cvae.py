@@ -122,12 +122,18 @@ class CVAE(nn.Module):
 
     # ------------------------------------------------------------------ pieces
     def encode_condition(self, c_mm: torch.Tensor) -> torch.Tensor:
-        """f(c): (N, 2) positions in mm -> (N, config.cond_features)."""
-        u = c_mm - self.center
-        if self.config.condition_encoding == "plain":
-            return u / self.half_span
-        phase = u @ self.omega
-        return torch.cat((torch.cos(phase), torch.sin(phase)), dim=1)
+        """f(c): (N, cond_width) conditions -> (N, config.cond_features). The position (mm) is
+        scaled or mapped to Fourier features; a velocity (mm/s, `motion_condition`) is scaled."""
+        cfg = self.config
+        u = c_mm[:, :2] - self.center
+        if cfg.condition_encoding == "plain":
+            f = u / self.half_span
+        else:
+            phase = u @ self.omega
+            f = torch.cat((torch.cos(phase), torch.sin(phase)), dim=1)
+        if cfg.motion_condition:
+            f = torch.cat((f, c_mm[:, 2:4] / cfg.motion_scale_mm_s), dim=1)
+        return f
 
     def _masks(self, rows: int, widths: tuple[int, ...], generator: torch.Generator | None) -> Masks:
         if not self.training or self.config.dropout == 0.0:

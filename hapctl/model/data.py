@@ -43,14 +43,17 @@ def check_x(x: object, data_dim: int, name: str = "x", allow_empty: bool = False
     return arr.astype(np.float32)
 
 
-def check_c(c: object, n: int | None = None, name: str = "c", allow_empty: bool = False) -> np.ndarray:
-    """`c` as an (N, 2) float32 array of finite positions in mm, or DataError."""
+def check_c(c: object, n: int | None = None, name: str = "c", allow_empty: bool = False,
+            width: int = 2) -> np.ndarray:
+    """`c` as an (N, width) float32 array of finite conditions, or DataError: positions in mm
+    (x_mm, y_mm), followed by velocities in mm/s (vx_mm_s, vy_mm_s) when `width` is 4."""
     try:
         arr = np.asarray(c, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise DataError(f"{name} is not a numeric array: {exc}") from exc
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise DataError(f"{name} must have shape (N, 2) (x_mm, y_mm), got {arr.shape}")
+    if arr.ndim != 2 or arr.shape[1] != width:
+        what = "(x_mm, y_mm)" if width == 2 else "(x_mm, y_mm, vx_mm_s, vy_mm_s)"
+        raise DataError(f"{name} must have shape (N, {width}) {what}, got {arr.shape}")
     if n is not None and arr.shape[0] != n:
         raise DataError(f"{name} has {arr.shape[0]} rows but the data has {n}")
     if arr.shape[0] == 0 and not allow_empty:
@@ -62,10 +65,11 @@ def check_c(c: object, n: int | None = None, name: str = "c", allow_empty: bool 
     return arr.astype(np.float32)
 
 
-def check_pairs(x: object, c: object, data_dim: int, allow_empty: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Check data `x` (N, data_dim) and positions `c` (N, 2) together."""
+def check_pairs(x: object, c: object, data_dim: int, allow_empty: bool = False,
+                cond_width: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Check data `x` (N, data_dim) and conditions `c` (N, cond_width) together."""
     xa = check_x(x, data_dim, allow_empty=allow_empty)
-    ca = check_c(c, xa.shape[0], allow_empty=allow_empty)
+    ca = check_c(c, xa.shape[0], allow_empty=allow_empty, width=cond_width)
     return xa, ca
 
 

@@ -48,6 +48,23 @@ def grid_conditions(xs_mm: np.ndarray, ys_mm: np.ndarray) -> np.ndarray:
     return np.stack((xx.ravel(), yy.ravel()), axis=1)
 
 
+MAP_HEADINGS = 8  # directions a motion-conditioned map is averaged over
+
+
+def map_conditions(config: object, xs_mm: np.ndarray, ys_mm: np.ndarray) -> tuple[np.ndarray, int]:
+    """The conditions a map evaluates and how many per cell: the grid's positions, or, for a
+    motion-conditioned model, the grid repeated for `MAP_HEADINGS` directions at the model's
+    `motion_scale_mm_s` (block k holds heading k for every cell)."""
+    cond = grid_conditions(xs_mm, ys_mm)
+    if not getattr(config, "motion_condition", False):
+        return cond, 1
+    speed = float(config.motion_scale_mm_s)  # type: ignore[attr-defined]
+    a = 2.0 * math.pi * np.arange(MAP_HEADINGS) / MAP_HEADINGS
+    v = speed * np.column_stack((np.cos(a), np.sin(a)))
+    blocks = [np.column_stack((cond, np.repeat(vk[None, :], len(cond), axis=0))) for vk in v]
+    return np.concatenate(blocks), MAP_HEADINGS
+
+
 def cell_centres(lo_mm: float, hi_mm: float, n: int) -> np.ndarray:
     """`n` cell centres spanning [lo_mm, hi_mm]: lo + (j + 0.5) * (hi - lo) / n."""
     if n < 1:
@@ -83,7 +100,7 @@ def latents_from_data(model: CVAE, x: np.ndarray | None, c: np.ndarray | None, n
         return prior_latents(n, cfg.latent_dim, rng)
     if c is None:
         raise DataError("latents_from_data: positions c are missing for the data x")
-    xa, ca = check_pairs(x, c, cfg.data_dim)
+    xa, ca = check_pairs(x, c, cfg.data_dim, cond_width=cfg.cond_width)
     idx = rng.choice(xa.shape[0], size=n, replace=xa.shape[0] < n)
     with torch.inference_mode():  # no dropout, whatever the model's mode
         mu, logvar_z = model._encode(as_tensor(xa[idx]), model.encode_condition(as_tensor(ca[idx])), None)
@@ -161,7 +178,8 @@ def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_row
 
 def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.ndarray,
                 chunk_rows: int = CHUNK_ROWS, workers: int | None = None) -> np.ndarray:
-    """H averaged over `latents` (L, latent_dim) on the grid `xs_mm` x `ys_mm`: shape (ny, nx), rows = y.
+    """H averaged over `latents` (L, latent_dim) on the grid `xs_mm` x `ys_mm`: shape (ny, nx), rows = y
+    (for a motion-conditioned model, also over `MAP_HEADINGS` directions: `map_conditions`).
 
     One batched pass in inference mode, without dropout whatever the model's mode (the mode is
     not touched). `workers` threads share the blocks of the pass (default: torch's thread count
@@ -178,11 +196,12 @@ def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.n
     n_workers = torch.get_num_threads() if workers is None else int(workers)
     if n_workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
-    cond = grid_conditions(xs, ys)
+    cond, k = map_conditions(cfg, xs, ys)
     with torch.inference_mode():
         fc = model.encode_condition(as_tensor(cond))
         mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows, n_workers)
-    return gaussian_entropy(mean_logvar.numpy(), cfg.data_dim).reshape(ys.size, xs.size)
+    per_cell = mean_logvar.numpy().reshape(k, ys.size * xs.size).mean(axis=0)
+    return gaussian_entropy(per_cell, cfg.data_dim).reshape(ys.size, xs.size)
 
 
 def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int = 16,
@@ -207,7 +226,8 @@ def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int
         raise ConfigError(f"passes must be >= 2 for a spread, got {passes}")
     if cfg.dropout == 0.0:
         raise ConfigError("the epistemic map needs a model trained with dropout (model.dropout > 0)")
-    cond = as_tensor(grid_conditions(xs, ys))
+    cond_np, k = map_conditions(cfg, xs, ys)
+    cond = as_tensor(cond_np)
     gen = torch.Generator().manual_seed(int(seed))
     widths = cfg.widths[::-1]
     n = cond.shape[0]
@@ -224,7 +244,7 @@ def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int
                 sq[s:s + chunk_rows] += out * out
     mean /= passes
     var = (sq / passes - mean * mean).clamp_(min=0.0) * (passes / (passes - 1))
-    return var.mean(dim=1).numpy().reshape(ys.size, xs.size)
+    return var.mean(dim=1).numpy().reshape(k, ys.size * xs.size).mean(axis=0).reshape(ys.size, xs.size)
 
 
 def uniform_target(shape: tuple[int, int]) -> np.ndarray:

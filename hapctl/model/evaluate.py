@@ -36,7 +36,7 @@ def _evaluate(model: CVAE, x: np.ndarray, c: np.ndarray, reduction: Reduction,
 
     if reduction not in ("mean", "none"):
         raise ConfigError(f"reduction must be 'mean' or 'none', got {reduction!r}")
-    xa, ca = check_pairs(x, c, model.config.data_dim)
+    xa, ca = check_pairs(x, c, model.config.data_dim, cond_width=model.config.cond_width)
     per_sample = np.empty(xa.shape[0])
     with torch.inference_mode():
         for s in range(0, xa.shape[0], EVAL_BATCH):

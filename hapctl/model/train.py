@@ -129,7 +129,7 @@ class OnlineTrainer:
         self._train_lock = threading.Lock()
         self._step_lock = threading.RLock()  # held during each optimiser step and weight swap
         self._x = torch.empty((0, cfg.data_dim), dtype=torch.float32)
-        self._c = torch.empty((0, 2), dtype=torch.float32)
+        self._c = torch.empty((0, cfg.cond_width), dtype=torch.float32)
         self._n = 0
         self.steps = 0  # optimiser steps taken in total
         self.data_s = 0.0  # seconds of data credited through train_for
@@ -146,14 +146,15 @@ class OnlineTrainer:
 
         Returns the number of samples held after the append. Bad input raises DataError and
         adds nothing."""
-        xa, ca = check_pairs(x, c, self.config.data_dim, allow_empty=True)
+        xa, ca = check_pairs(x, c, self.config.data_dim, allow_empty=True,
+                             cond_width=self.config.cond_width)
         n_new = xa.shape[0]
         with self._data_lock:
             need = self._n + n_new
             if need > self._x.shape[0]:
                 cap = max(1024, need, 2 * self._x.shape[0])
                 x_buf = torch.empty((cap, self.config.data_dim), dtype=torch.float32)
-                c_buf = torch.empty((cap, 2), dtype=torch.float32)
+                c_buf = torch.empty((cap, self.config.cond_width), dtype=torch.float32)
                 x_buf[: self._n] = self._x[: self._n]
                 c_buf[: self._n] = self._c[: self._n]
                 # Readers hold references to the old buffers and read only rows they saw filled.
