@@ -61,7 +61,7 @@ class LoopConfig:
     hapctl.loop.references), computed once per scene, seed and settings and cached."""
     ceiling_lane_mm: float = 2.0
     """Lane spacing of the dense raster the ceiling model is trained on (mm)."""
-    ceiling_max_steps: int = 20_000
+    ceiling_max_steps: int = 10_000
     """Most optimiser steps of the ceiling model (it stops earlier when it has converged)."""
     seed: int = 0
 
