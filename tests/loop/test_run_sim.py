@@ -84,6 +84,11 @@ def test_labels_match_the_truth_on_every_episode(strategy, small_config, tmp_pat
         assert at_own_time < 0.3
         assert abs(reported - at_own_time) < 0.1  # the BioTac clock puts samples at their time
         assert ep.metrics["latency_accepted"]
+        # the velocity over the last reading, the motion-conditioned model's input
+        tu = s["t_host_s"][u]
+        v_true = np.column_stack([np.interp(tu, t, a) - np.interp(tu - 0.01, t, a) for a in (x, y)]) / 0.01
+        v_err = float(np.sqrt(np.mean(np.sum((s["v"][u] - v_true) ** 2, axis=1))))
+        assert v_err < 5.0, f"sample velocities {v_err:.1f} mm/s rms off"
 
 
 @pytest.mark.parametrize("strategy", ["uniform", "random", "raster"])
