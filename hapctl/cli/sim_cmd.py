@@ -89,16 +89,35 @@ def _print_summary(summary: dict, json_out: bool) -> None:
     from rich.table import Table
 
     table = Table(title=f"{summary.get('strategy', '')} on {summary.get('scene', '')}")
-    table.add_column("episode", justify="right")
-    table.add_column("path (m)", justify="right")
-    table.add_column("test cond MSE", justify="right")
-    table.add_column("salience AUC", justify="right")
-    aucs = summary.get("salience_auc_by_episode") or [None] * summary.get("episodes", 0)
-    for k, (p, m, a) in enumerate(zip(summary.get("path_mm_by_episode", []),
-                                      summary.get("test_mse_by_episode", []), aucs, strict=False)):
-        table.add_row(str(k), f"{p / 1000:.2f}", "-" if m is None else f"{m:.3e}",
-                      "-" if a is None else f"{a:.3f}")
+    for name in ("ep", "path m", "time s", "MSE e-4", "feat e-4", "expl f", "AUC", "label mm"):
+        table.add_column(name, justify="right")
+    n = summary.get("episodes", 0)
+
+    def column(key: str) -> list:
+        values = summary.get(key) or []
+        return list(values) + [None] * (n - len(values))
+
+    def fmt(v: object, spec: str) -> str:
+        return "-" if not isinstance(v, int | float) or v != v else format(v, spec)
+
+    for k, (p, t, m, f, e, a, lbl) in enumerate(zip(
+            column("path_mm_by_episode"), column("time_s_by_episode"), column("test_mse_by_episode"),
+            column("feature_mse_by_episode"), column("explained_features_by_episode"),
+            column("salience_auc_by_episode"), column("label_error_rms_mm"), strict=True)):
+        table.add_row(str(k), fmt(p / 1000 if p is not None else None, ".2f"), fmt(t, ".0f"),
+                      fmt(m * 1e4 if m is not None else None, ".3f"),
+                      fmt(f * 1e4 if f is not None else None, ".3f"), fmt(e, ".2f"), fmt(a, ".3f"),
+                      fmt(lbl, ".2f"))
     Console().print(table)
+    typer.echo("MSE: held-out test conditional MSE (x 1e-4), overall and on feature cells; expl f: "
+               "explained fraction on feature cells; label: training-label error (simulation)")
+    ref = summary.get("references")
+    if ref:
+        typer.echo("reference levels (x 1e-4, overall / feature cells): test variance "
+                   f"{1e4 * ref['test_var']:.3f} / {1e4 * ref['test_var_features']:.3f}, ceiling "
+                   f"{1e4 * ref['ceiling_mse']:.3f} / {1e4 * ref['ceiling_mse_features']:.3f}, "
+                   f"noise floor {1e4 * ref['noise_floor']:.3f} / "
+                   f"{1e4 * ref['noise_floor_features']:.3f}")
     typer.echo(f"duty cycle {summary.get('duty_cycle', float('nan')):.3f}, mean speed "
                f"{summary.get('mean_speed_mm_s', float('nan')):.0f} mm/s, wall {summary.get('wall_s', 0):.0f} s")
     if "report" in summary:
