@@ -239,6 +239,7 @@ class Explorer:
             if ts.feature.any():
                 out["test_cond_mse_features"] = float(conditional_mse(model, x[ts.feature], c[ts.feature]))
                 out["test_var_features"] = float(np.mean(np.var(x[ts.feature], axis=0)))
+            out.update(self._self_consistency(model, x, c))
             ref = self.parts.references
             if ref is not None:
                 out["explained"] = ref.explained(out["test_cond_mse"])
@@ -250,6 +251,31 @@ class Explorer:
             except DataError:
                 pass
         return out
+
+    def _self_consistency(self, model: Any, x_test: np.ndarray, c_test: np.ndarray,
+                          radius_mm: float = 2.0, most: int = 5000) -> dict[str, float]:
+        """The check before any comparison is trusted: the model predicts held-out data near
+        its own samples about as well as it fits those samples. `train_cond_mse` on (up to
+        `most` of) the samples it trained on, `test_cond_mse_near` on the test samples within
+        `radius_mm` of one of them, and their ratio `near_ratio` (about 1 when the samples'
+        labels and conditions mean what the test's do; the label defect showed as 3.5)."""
+        from scipy.spatial import cKDTree
+
+        from hapctl.model import conditional_mse
+
+        n = self.parts.trainer.n_samples
+        if n < 100:
+            return {}
+        xs, cs = self.parts.trainer.data()
+        pick = np.random.default_rng(n).choice(n, size=min(n, most), replace=False)
+        d, _ = cKDTree(cs[:, :2]).query(c_test[:, :2], distance_upper_bound=radius_mm)
+        near = np.isfinite(d)
+        if near.sum() < 50:
+            return {}
+        train = float(conditional_mse(model, xs[pick], cs[pick]))
+        held = float(conditional_mse(model, x_test[near], c_test[near]))
+        return {"train_cond_mse": train, "test_cond_mse_near": held,
+                "near_ratio": held / max(train, 1e-12)}
 
     # -- one episode ----------------------------------------------------------------------
     def run(self, start_episode: int = 0) -> list[EpisodeResult]:

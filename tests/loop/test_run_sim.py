@@ -40,6 +40,9 @@ def test_short_active_run_stores_everything(small_config, tmp_path) -> None:
     # the budget is spent exactly (the last episode is cut), and only once
     assert summary["path_mm"] == pytest.approx(900.0, rel=1e-3)
     assert summary["path_mm_by_episode"] == sorted(summary["path_mm_by_episode"])
+    # the check before any comparison: held-out data near the samples is predicted about as
+    # well as the samples are fitted (the label defect showed as 3.5)
+    assert all(0.5 < ep.metrics["near_ratio"] < 1.6 for ep in run.episodes[1:])
     # episode 0 follows an ergodic plan of the uniform target
     t0 = run.episodes[0].target
     assert np.allclose(t0, t0.mean())
