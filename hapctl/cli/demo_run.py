@@ -20,7 +20,9 @@ def demo(
 
     The BioTac-like sensor explores the PyBullet leaf token: episode 0 covers the scene
     ergodically, each later episode follows the entropy of the CVAE trained so far. Writes the
-    run and report.html into --out and prints a summary (about 2-3 minutes on 2 cores)."""
+    run and report.html into --out and prints the learning curve beside the scene's reference
+    levels (about 3-4 minutes on 2 cores, and 3 more the first time, for the reference levels,
+    which are cached)."""
     from hapctl.cli.sim_cmd import _print_summary
     from hapctl.loop.run import load_run_config, run_sim
     from hapctl.report import make_report
