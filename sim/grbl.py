@@ -15,8 +15,9 @@ What it does as GRBL 1.1h does (documents: "Grbl v1.1 Interface", "Commands", "J
   free planner block (15 blocks), during a dwell, homing, an EEPROM write or a critical alarm.
   Whitespace and control characters are dropped, comments `(...)` and `;...` removed, letters
   upper-cased; both `\\r` and `\\n` end a line (so `\\r\\n` gives two `ok`s, as on GRBL).
-- `?` status `<State|MPos:x,y,z|Bf:blocks,bytes|FS:feed,speed>` (WPos when $10 bit 0 is clear,
-  Bf when $10 bit 1 is set: default $10=3), with `|WCO:` in the first report after a reset and
+- `?` status `<State|MPos:x,y,z|Bf:blocks,bytes|FS:feed,speed|Pn:pins>` (WPos when $10 bit 0 is
+  clear, Bf when $10 bit 1 is set: stock $10=1 has none; Pn: when `set_pins` has triggered
+  limit or control pins), with `|WCO:` in the first report after a reset and
   every 10 (idle) or 30 (busy) reports, and `|Ov:` the report after a WCO and every 10 / 20.
   States Idle, Run, Hold:0, Hold:1, Jog, Alarm, Check, Home, Sleep.
 - `$$` prints $0..$132 as GRBL 1.1 does; `$x=val` stores a setting (error:3 for unknown
@@ -24,18 +25,31 @@ What it does as GRBL 1.1h does (documents: "Grbl v1.1 Interface", "Commands", "J
   or in alarm); $110/$111 (mm/min), $120/$121 (mm/s^2) and $11 set the planner's limits.
   Settings writes take `eeprom_write_s`, during which received bytes are lost (the reason
   settings must be sent one at a time, waiting for the `ok`).
-- `$J=` jogs with G20/G21, G90/G91, G53, X Y Z, F (required: error:22), N; anything else is
-  error:16 (command words) or error:36 (value words); soft limits turn a target outside the
-  travel into error:15 without motion. Jogs are accepted in Idle or Jog only (error:8).
+- `$J=` jogs with G20/G21, G90/G91, G53, X Y Z, F (required, and not 0 with axis words:
+  error:22), N; anything else is error:16 (command words, G28/G30/G92/G4 included) or error:36
+  (value words); soft limits turn a target outside the travel into error:15 without motion,
+  comparing float32 targets with float32 bounds as the AVR does (99.8 + 0.3 > 100.1). Jogs are
+  accepted in Idle or Jog only (error:8).
 - G-code: G0 G1 G4 G10 L2/L20 G17 G20 G21 G53 G54..G59 G90 G91 G94, M0 M1 M2 M3 M4 M5 M8 M9 M30,
   F L N P S T X Y Z, with GRBL's error codes for the common mistakes (1, 2, 20, 21, 22, 23, 25,
   26, 27, 28, 29, 36, 9 in alarm or while jogging). A G0/G1 target outside the soft limits
   raises ALARM:2 and waits for a reset (a critical alarm, as GRBL does). Arcs, probing,
   G28/G30/G92 are error:20.
-- `!` feed hold (decelerate, Hold:1 -> Hold:0; during a jog it cancels the jog), `~` resume,
-  0x85 jog cancel (decelerate within the limits, flush the queued jogs, back to Idle), 0x18 soft
+- `!` feed hold (decelerate, Hold:1 -> Hold:0; in Idle at once Hold:0; during a jog it cancels
+  the jog and the state stays Jog), `~` resume, 0x85 jog cancel in the Jog state only
+  (decelerate within the limits, flush the queued jogs, back to Idle; a second one during the
+  cancel does nothing). Real-time requests are executed before each line: in Hold:0 and during a
+  jog cancel no line is parsed (GRBL's suspend loop) until `~`, the cancel's end or a reset, and
+  lines still buffered then run (jogs after a cancel start moving). 0x18 soft
   reset (ALARM:3 if it interrupts motion), `$X` unlock, `$H` homing, `$C` check mode (leaving
   it resets), `$G`, `$#`, `$I`, `$N`, `$SLP`, `$RST=`, `$` help.
+- Settings: the stock X-Carve ones (`default_settings`, GRBL's DEFAULTS_X_CARVE_500MM) unless
+  `GrblConfig.settings` overrides them; `PROJECT_SETTINGS` is the project's set-up (docs/rig.md).
+- Power-up (construction, `power_on()`: the DTR reset of a port open) clears the machine
+  position as GRBL's main() does, while the carriage stays where it is (`position_mm` is the
+  physical carriage, `machine_position_mm` what GRBL believes); `$H` seeks the physical
+  switches and sets the position. `homed_at_start=True` starts as if powered up and homed at
+  `start_mm` (a test set-up).
 
 Coordinates. The machine is set up as a homed X-Carve would be for the token:
 
@@ -51,9 +65,10 @@ Coordinates. The machine is set up as a homed X-Carve would be for the token:
   unless x0 = y0 = 0 (its box always has a corner at machine zero), so `$I` reports no `Z`.
 - Z has no travel ($132 = 0): the simulated carriage is XY only and reports z = 0.
 
-Deviations: the position survives resets (the virtual machine never loses steps). With homing
-enabled ($22=1) power-up still starts in Alarm with `[MSG:'$H'|'$X' to unlock]`
-(HOMING_INIT_LOCK) unless `homing_lock=False`. `$H` is a seek to the machine zero at $25
+Deviations: the position survives soft resets (GRBL keeps it too, but a real machine halted
+mid-move may lose steps). With homing enabled ($22=1) power-up starts in Alarm with
+`[MSG:'$H'|'$X' to unlock]` (HOMING_INIT_LOCK) unless `homing_lock=False` (then `$I` shows `L`).
+Regular G28/G30/G92 are error:20 (not emulated). `$H` is a seek to the switches at $25
 followed by the locate phase's duration (2 x $27 at $24) without further motion. Overrides are
 tracked and reported; feed and rapid overrides change the planner's speeds.
 """
@@ -63,6 +78,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from sim.motion import MotionLimits, Planner
 
@@ -124,19 +141,26 @@ _BOOL_SETTINGS = (4, 5, 6, 13, 20, 21, 22, 32)
 
 
 def default_settings(travel_mm: tuple[float, float] = (145.0, 145.0)) -> dict[int, float]:
-    """An X-Carve-like GRBL 1.1 configuration with the project's limits (120 mm/s, 500 mm/s^2)."""
+    """GRBL 1.1h's stock settings for an X-Carve (`DEFAULTS_X_CARVE_500MM` in defaults.h):
+    MPos without buffer state ($10=1), $11=0.020, soft and hard limits and homing off
+    ($20=$21=$22=0), 8000 mm/min, 500 mm/s^2; the X/Y travel is the emulated workspace's."""
     return {
-        0: 10, 1: 255, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0,
-        10: 3,  # MPos and buffer state in status reports
-        11: 0.010, 12: 0.002, 13: 0,
-        20: 1, 21: 0, 22: 1, 23: 3,  # soft limits on, homing on, towards -X -Y
+        0: 10, 1: 255, 2: 0, 3: 3, 4: 0, 5: 0, 6: 0,
+        10: 1,  # MPos, no Bf:
+        11: 0.020, 12: 0.002, 13: 0,
+        20: 0, 21: 0, 22: 0, 23: 3,
         24: 25.0, 25: 750.0, 26: 250, 27: 1.0,
-        30: 1000, 31: 0, 32: 0,
+        30: 10000, 31: 0, 32: 0,
         100: 40.0, 101: 40.0, 102: 188.947,
-        110: 7200.0, 111: 7200.0, 112: 500.0,
+        110: 8000.0, 111: 8000.0, 112: 500.0,
         120: 500.0, 121: 500.0, 122: 50.0,
-        130: float(travel_mm[0]), 131: float(travel_mm[1]), 132: 0.0,
+        130: float(travel_mm[0]), 131: float(travel_mm[1]), 132: 100.0,
     }
+
+
+# The project's X-Carve as docs/rig.md sets it up (homing and soft limits on, buffer state in
+# status reports, 120 mm/s): the settings the virtual rig and many tests override the stock ones with.
+PROJECT_SETTINGS: dict[int, float] = {10: 3, 11: 0.010, 20: 1, 22: 1, 110: 7200.0, 111: 7200.0}
 
 
 class GrblConfigError(ValueError):
@@ -151,6 +175,7 @@ class GrblConfig:
     start_mm: tuple[float, float] | None = None  # power-up position (scene); None: the workspace centre
     machine_origin: str = "workspace"  # "workspace": machine zero at its corner; "scene": MPos = scene
     homing_lock: bool = True  # power up in Alarm when $22=1 (GRBL's HOMING_INIT_LOCK)
+    homed_at_start: bool = False  # test set-up: start as if powered up and homed ($H) at start_mm
     eeprom_write_s: float = 0.02  # a settings write blocks the board (and loses bytes) this long
     settings: dict[int, float] = field(default_factory=dict)  # overrides of the defaults
 
@@ -235,6 +260,10 @@ class GrblEmulator:
             default_g54 = [0.0, 0.0, 0.0]
         self._coord_offsets = [default_g54] + [[0.0, 0.0, 0.0] for _ in range(5)]  # G54..G59 (EEPROM)
         self.planner = Planner(self._motion_limits(), self.scene_to_machine(*start))
+        # physical carriage = believed machine position + slip: a power-up clears what GRBL
+        # believes (sys_position = 0), the carriage stays where it is until homing finds it
+        self._slip_mm = (0.0, 0.0)
+        self.pins = ""  # triggered input pins (Pn:), set with set_pins()
         self.time_s = 0.0
         self._out = bytearray()
         self._rx = bytearray()
@@ -262,18 +291,46 @@ class GrblEmulator:
         self._wco_counter = 0
         self._ovr_counter = 0
         self.power_on()
+        if cfg.homed_at_start:
+            self._slip_mm = (0.0, 0.0)
+            self.planner.set_position(*self.scene_to_machine(*start))
+            if self.state == "Alarm":
+                self.state = "Idle"
+                self._out.clear()
+                self._out += BANNER
 
     # ------------------------------------------------------------------ public interface
     @property
     def position_mm(self) -> tuple[float, float]:
-        """The carriage in the scene frame (what the World is stepped with)."""
+        """The physical carriage in the scene frame (what the World is stepped with)."""
         x, y = self.planner.position_mm
-        return (x + self.origin_mm[0], y + self.origin_mm[1])
+        return (x + self.origin_mm[0] + self._slip_mm[0], y + self.origin_mm[1] + self._slip_mm[1])
 
     @property
     def machine_position_mm(self) -> tuple[float, float]:
-        """MPos x, y."""
+        """MPos x, y: where GRBL believes the carriage is (0, 0 after a power-up until $H)."""
         return self.planner.position_mm
+
+    @property
+    def position_known(self) -> bool:
+        """False after a power-up until homing: MPos is not where the carriage is."""
+        return self._slip_mm == (0.0, 0.0)
+
+    def set_pins(self, pins: str) -> None:
+        """Fault injection: the input pins now triggered (`Pn:` letters X Y Z limits, P probe,
+        D door, H feed hold, R reset, S cycle start). A newly pressed H is a feed hold, S a cycle
+        start, R a reset (the control pins' interrupt); a limit with $21=1 is ALARM:1."""
+        pins = "".join(c for c in "PXYZDRHS" if c in pins)
+        new = set(pins) - set(self.pins)
+        self.pins = pins
+        if "H" in new:
+            self._hold_requested = True
+        if "S" in new:
+            self._resume_requested = True
+        if "R" in new:
+            self._soft_reset()
+        if new & set("XYZ") and self.settings[21] and self._moving():
+            self.trigger_alarm(ALARM_HARD_LIMIT)
 
     def scene_to_machine(self, x_mm: float, y_mm: float) -> tuple[float, float]:
         return (x_mm - self.origin_mm[0], y_mm - self.origin_mm[1])
@@ -292,8 +349,13 @@ class GrblEmulator:
         return data
 
     def power_on(self) -> None:
-        """A hard reset (power-up, or the DTR pulse of opening the port)."""
+        """A hard reset (power-up, or the DTR pulse of opening the port): GRBL's main() clears
+        the machine position; the carriage stays where it is (see position_known)."""
         self._critical = False
+        self.planner.abort()
+        mx, my = self.planner.position_mm
+        self._slip_mm = (mx + self._slip_mm[0], my + self._slip_mm[1])
+        self.planner.set_position(0.0, 0.0)
         lock = self.config.homing_lock and bool(self.settings[22])
         self.state = "Alarm" if lock else "Idle"
         self._reinit()
@@ -359,6 +421,8 @@ class GrblEmulator:
             parts.append(f"FS:{feed / MM_PER_INCH:.1f},{self._spindle_rpm():.0f}")
         else:
             parts.append(f"FS:{feed:.0f},{self._spindle_rpm():.0f}")
+        if self.pins:
+            parts.append("Pn:" + self.pins)
         busy = self.state in ("Home", "Run", "Hold", "Jog")
         if self._wco_counter > 0:
             self._wco_counter -= 1
@@ -393,11 +457,12 @@ class GrblEmulator:
         """The soft-limit box in machine coordinates."""
         x0, y0 = self._box_lo
         s = self.settings
-        return (x0, x0 + s[130]), (y0, y0 + s[131]), (0.0, s[132])
+        return (x0, x0 + s[130]), (y0, y0 + s[131]), (-s[132], 0.0)
 
     def _within_travel(self, target: tuple[float, float, float]) -> bool:
-        eps = 1e-6
-        return all(lo - eps <= v <= hi + eps for v, (lo, hi) in zip(target, self._travel_box(), strict=True))
+        """system_check_travel_limits: float32 targets against float32 bounds, no tolerance."""
+        f32 = np.float32
+        return all(f32(lo) <= f32(v) <= f32(hi) for v, (lo, hi) in zip(target, self._travel_box(), strict=True))
 
     def _spindle_rpm(self) -> float:
         return self._modal.spindle_speed if self._modal.spindle in (3, 4) else 0.0
@@ -555,6 +620,9 @@ class GrblEmulator:
             self._homing_until = self.time_s + 2.0 * s[27] / max(s[24], 1.0) * 60.0
         if self._homing_phase == "locate" and self.time_s >= self._homing_until:
             self._homing_phase = None
+            # limits.c: the homed axes' position is set (0 with HOMING_FORCE_SET_ORIGIN)
+            self._slip_mm = (0.0, 0.0)
+            self.planner.set_position(*self._box_lo)
             self.state = "Idle"
             self._reply(0)
         if self._dwell_p is not None and p.state == "Idle" and self.state != "Hold":
@@ -570,6 +638,8 @@ class GrblEmulator:
         """True while the main loop cannot take the next line; completes waiting lines."""
         if self._critical or self.state == "Sleep":
             return True
+        if self.state == "Hold" and (self._jog_cancel or self.planner.hold_complete):
+            return True  # GRBL's suspend loop: no line is parsed until `~`, the cancel's end or a reset
         if self._homing_phase is not None or self._eeprom_reply is not None:
             return True
         if self._pending_motion is not None:
@@ -589,6 +659,12 @@ class GrblEmulator:
         while self._rx and not self._blocked():
             c = chr(self._rx.pop(0))
             if c in "\r\n":
+                # protocol.c:81: real-time requests are executed before a line is; a hold or a
+                # jog cancel then suspends the main loop with the line still unparsed
+                self._execute_realtime()
+                if self._blocked():
+                    self._rx.insert(0, ord(c))
+                    break
                 self._end_of_line()
                 continue
             flags = self._line_flags
@@ -698,6 +774,8 @@ class GrblEmulator:
         if line == "$I":
             self._emit(f"[VER:{VERSION}.{BUILD_DATE}:{self._build_info}]")
             codes = "VZ" if self.config.machine_origin == "workspace" else "V"
+            if not self.config.homing_lock:
+                codes += "L"  # built without HOMING_INIT_LOCK
             self._emit(f"[OPT:{codes},{self.planner.limits.planner_blocks},{RX_BUFFER_BYTES}]")
             return 0
         if line.startswith("$I="):
@@ -789,11 +867,13 @@ class GrblEmulator:
         return 0
 
     def _start_homing(self) -> int | None:
-        x0, y0 = self._box_lo  # the machine zero's corner of the box
+        x0, y0 = self._box_lo  # the machine zero's corner of the box: where the switches are
         self.state = "Home"
         self._homing_phase = "seek"
         feed = self.settings[25]
-        if not self.planner.queue_line(x0, y0, feed, kind="system"):
+        # seek the physical switches: in believed coordinates they lie at box - slip
+        tx, ty = x0 - self._slip_mm[0], y0 - self._slip_mm[1]
+        if not self.planner.queue_line(tx, ty, feed, kind="system"):
             self._homing_phase = "locate"
             s = self.settings
             self._homing_until = self.time_s + 2.0 * s[27] / max(s[24], 1.0) * 60.0
@@ -888,7 +968,9 @@ class GrblEmulator:
         if jog:
             if "F" not in values:
                 raise GrblError(ERR_UNDEFINED_FEED_RATE)
-            unused = set(values) - set("XYZFN")
+            if axis_given and values["F"] == 0:
+                raise GrblError(ERR_UNDEFINED_FEED_RATE)  # G1 needs a feed (gcode.c)
+            unused = set(values) - set("XYZFN") - (set("P") if non_modal == 4 else set())
             if unused:
                 raise GrblError(ERR_UNUSED_WORDS)
             if set(groups) - {"units", "distance", "non_modal"} or non_modal not in (None, 53):
@@ -900,6 +982,8 @@ class GrblEmulator:
             # GRBL never plans below its minimum feed (1 mm/min), F0 included.
             return self._queue_motion(target, max(feed, self.planner.limits.min_feed_mm_min), "jog")
         # --- regular G-code
+        if non_modal in (28, 30, 92):
+            raise GrblError(ERR_UNSUPPORTED_COMMAND)  # not emulated
         dwell = non_modal == 4
         if dwell and "P" not in values:
             raise GrblError(ERR_VALUE_WORD_MISSING)
@@ -982,7 +1066,7 @@ class GrblEmulator:
     def _g_group(code: int) -> str | None:
         if code in (0, 1):
             return "motion"
-        if code in (4, 10, 53):
+        if code in (4, 10, 28, 30, 53, 92):
             return "non_modal"
         if code == 17:
             return "plane"
@@ -1009,19 +1093,21 @@ class GrblEmulator:
     def _target(self, values: dict[str, float], inches: bool, incremental: bool, g53: bool = False) -> tuple[float, float, float]:
         """The machine-coordinate target of a block: G53 absolute machine, else G90 work
         coordinates (plus the work offset) or G91 increments from the parser's position."""
-        scale = MM_PER_INCH if inches else 1.0
+        # in float32, as the AVR computes it (read_float, MM_PER_INCH, coord offsets)
+        f32 = np.float32
+        scale = f32(MM_PER_INCH) if inches else f32(1.0)
         base = (*self.planner.planned_end_mm, 0.0)
         wco = self.wco_mm
         out = []
         for i, axis in enumerate("XYZ"):
             if axis in values:
-                v = values[axis] * scale
+                v = f32(values[axis]) * scale
                 if g53:
-                    out.append(v)
+                    out.append(float(v))
                 elif incremental:
-                    out.append(base[i] + v)
+                    out.append(float(f32(base[i]) + v))
                 else:
-                    out.append(v + wco[i])
+                    out.append(float(v + f32(wco[i])))
             else:
                 out.append(base[i])
         return (out[0], out[1], out[2])

@@ -5,7 +5,10 @@
 - the gantry: a GRBL 1.1 controller (`sim.grbl.GrblEmulator`) on a pseudo-terminal, set up as
   a homed X-Carve: machine zero at the workspace's lower-left corner (HOMING_FORCE_SET_ORIGIN,
   soft limits [0, $130] x [0, $131] = the reachable workspace), and the G54 work offset preset so
-  that the work frame is the scene frame (WPos = MPos - WCO = scene mm; z is 0).
+  that the work frame is the scene frame (WPos = MPos - WCO = scene mm; z is 0). Settings:
+  `VIRTUAL_RIG_SETTINGS` (homing and soft limits on, $10=1 without `Bf:`). As on the board, a
+  power-up clears the machine position while the carriage stays where it is: every port open
+  starts in Alarm and the driver must home (`$H`) before the position means anything.
   `machine_origin="scene"` makes MPos itself the scene frame instead. Bytes cross
   the link at the UART's rate (115200 baud, 11.5 bytes/ms), so the 128-byte receive buffer fills
   as on the board. Opening the port resets the controller as the DTR pulse resets an Arduino:
@@ -68,7 +71,12 @@ import numpy as np
 
 from sim.bridge import BioTacBridge, BridgeFaults
 from sim.camstream import CameraStreamServer
-from sim.grbl import GrblConfig, GrblEmulator
+from sim.grbl import PROJECT_SETTINGS, GrblConfig, GrblEmulator
+
+# The virtual X-Carve: the project's settings (homing, soft limits, 120 mm/s) with the stock
+# status mask ($10=1: no Bf:, as a fresh board reports) and a homing cycle quick enough for tests
+# (seek at 50 mm/s, locate at 5 mm/s; a real X-Carve seeks at $25=750 mm/min).
+VIRTUAL_RIG_SETTINGS: dict[int, float] = {**PROJECT_SETTINGS, 10: 1, 24: 300.0, 25: 3000.0}
 
 log = logging.getLogger("sim.serve")
 
@@ -264,7 +272,8 @@ class VirtualRig:
         self.scene = scene
         self.world = World(scene, WorldConfig(camera=cfg.camera, **cfg.world_overrides), seed=cfg.seed)
         self.grbl = GrblEmulator(GrblConfig(workspace_mm=scene.workspace_mm, start_mm=self.world.carriage_mm(),
-                                            homing_lock=cfg.homing_lock, machine_origin=cfg.machine_origin))
+                                            homing_lock=cfg.homing_lock, machine_origin=cfg.machine_origin,
+                                            settings=dict(VIRTUAL_RIG_SETTINGS)))
         self._rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 8080]))
         self.bridge = BioTacBridge(extras=cfg.biotac_extras, seed=cfg.seed)
         self.gantry_port = PtyEndpoint()

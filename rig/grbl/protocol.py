@@ -106,6 +106,7 @@ ALARM_CODES: dict[int, str] = {
     7: "Homing fail. Safety door was opened during active homing cycle.",
     8: "Homing fail. Cycle failed to clear limit switch when pulling off. Try increasing pull-off setting or check wiring.",
     9: "Homing fail. Could not find limit switch within search distance.",
+    10: "Homing fail. Second dual axis limit switch failed to trigger within configured search distance after first.",
 }
 
 # `$x` setting number -> (description, unit)
@@ -169,6 +170,7 @@ BUILD_OPTIONS: dict[str, str] = {
     "E": "Force sync upon EEPROM write disabled",
     "W": "Force sync upon work coordinate offset change disabled",
     "L": "Homing initialization auto-lock disabled",
+    "2": "Dual axis motors enabled",
 }
 
 STATES = ("Idle", "Run", "Hold", "Jog", "Alarm", "Door", "Check", "Home", "Sleep")

@@ -37,7 +37,7 @@ def test_every_alarm_code_parses_with_its_meaning(code: int) -> None:
 
 def test_code_tables_are_the_documented_ones() -> None:
     assert sorted(P.ERROR_CODES) == [*range(1, 18), *range(20, 39)]
-    assert sorted(P.ALARM_CODES) == list(range(1, 10))
+    assert sorted(P.ALARM_CODES) == list(range(1, 11))  # 10: doc/csv/alarm_codes_en_US.csv
     assert "Homing fail" in P.ALARM_CODES[9]
     assert P.error_meaning(99) == "unknown error code 99"
     assert P.alarm_meaning(42) == "unknown alarm code 42"
