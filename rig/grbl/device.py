@@ -42,6 +42,8 @@ from rig.grbl.errors import (
     GrblError,
     GrblFault,
     GrblFirmwareError,
+    GrblInterrupted,
+    GrblPositionUnknown,
     GrblProtocolError,
     GrblTimeout,
     GrblWatchdog,
@@ -63,8 +65,8 @@ class GrblConfig:
     workspace_mm: tuple[float, float, float, float] | None = None
     """Reachable rectangle x0, y0, x1, y1 in the scene (work) frame, mm. None: the 145 mm token
     intersected with the machine's travel."""
-    poll_hz: float = 20.0
-    """Status report rate (`?`), Hz."""
+    poll_hz: float = 10.0
+    """Status report rate (`?`), Hz (GRBL's interface.md: at most 5-10 Hz on an AVR)."""
     segment_s: float = 0.05
     """Duration of one jog segment of a followed path, s."""
     lookahead_s: float = 0.25
@@ -97,7 +99,23 @@ class GrblConfig:
     envelope_mm: tuple[float, float, float, float] | None = None
     """Override of the soft-limit box in machine coordinates (else from $130/$131 and $I)."""
     max_garbage_lines: int = 0
-    """Unparseable lines tolerated after connecting before it is a fault."""
+    """Unparseable lines (other than status reports) tolerated after connecting before it is a
+    fault."""
+    max_bad_status: int = 3
+    """Unparseable status reports (`<...` lines) are skipped and counted; more than this many
+    within `bad_status_window_s` is a fault (a noisy link)."""
+    bad_status_window_s: float = 1.0
+    """The window of `max_bad_status`, s."""
+    lost_ok_s: float = 0.3
+    """A line still unanswered this long after it was sent, while three status reports in a
+    row show GRBL's receive buffer empty and a planner block free, lost its `ok` on the link:
+    it counts as answered (`n_lost_ok`) instead of a reply timeout, s."""
+    report_buffer_state: bool = True
+    """Set `$10` bit 1 at connect when it is clear (stock X-Carve: `$10=1`), so that status
+    reports carry `Bf:` and the planner queue can be bounded; restored on close."""
+    edge_margin_mm: float = 0.05
+    """The workspace stays this far inside the soft-limit box, so that GRBL's float32 check
+    never refuses a target on the edge (error:15), mm."""
     idle_settle_s: float = 0.0
     """`wait_idle` also waits this long after Idle, s."""
     smooth_paths: bool = True
@@ -129,6 +147,12 @@ class GrblConfig:
              "must be positive or None")
         need(self.speed_tolerance >= 0, "speed_tolerance", "must be >= 0")
         need(self.max_garbage_lines >= 0, "max_garbage_lines", "must be >= 0")
+        need(self.max_bad_status >= 0, "max_bad_status", "must be >= 0")
+        for name in ("bad_status_window_s", "lost_ok_s"):
+            v = getattr(self, name)
+            need(math.isfinite(v) and v > 0, name, f"must be a positive number, got {v!r}")
+        need(math.isfinite(self.edge_margin_mm) and 0 <= self.edge_margin_mm < 5, "edge_margin_mm",
+             f"must be 0..5 mm, got {self.edge_margin_mm!r}")
         need(self.status_timeout_s > 1.0 / self.poll_hz, "status_timeout_s",
              "must be longer than one poll period")
         for name in ("workspace_mm", "envelope_mm"):
@@ -322,6 +346,16 @@ class Grbl:
         self._follow_t_end = math.nan
         self._motion_active = False
         self.last_tracking: TrackingStats | None = None
+        self._position_known = False  # after a power-up or reset: not until $H or confirmation
+        self._keep_position_on_banner = False  # a reset the driver made from rest
+        self._silenced = False  # after an unexpected reset: send nothing more
+        self.n_bad_status = 0
+        self._bad_status_times: collections.deque[float] = collections.deque()
+        self.n_lost_ok = 0
+        self._drained_reports = 0
+        self._restore_status_mask: int | None = None
+        self._path_first_ok_line_no: int | None = None  # during follow(): the first motion ok
+        self._path_all_sent = False
 
     # ------------------------------------------------------------------ opening / closing
 
@@ -384,6 +418,13 @@ class Grbl:
         except KeyError as exc:
             raise GrblFirmwareError(f"incomplete $$ settings: {exc.args[0]}") from None
         self.settings = ms
+        mask = int(ms.values.get(10, 1))
+        if self.config.report_buffer_state and not mask & 2:
+            # no Bf: in status reports (stock $10=1): ask for it, restore the mask on close
+            self.query(P.setting_line(10, mask | 2))
+            self._restore_status_mask = mask
+            self.settings = P.MachineSettings({**ms.values, 10: float(mask | 2)})
+            log.info("$10=%d has no buffer state: set $10=%d until close", mask, mask | 2)
         try:
             info = self.query("$I")
         except GrblError:
@@ -472,6 +513,8 @@ class Grbl:
         self._envelope_machine = env_m
         env = (env_m[0] - wco[0], env_m[1] - wco[1], env_m[2] - wco[0], env_m[3] - wco[1])
         eps = 1e-6
+        mg = self.config.edge_margin_mm  # GRBL compares float32 targets: stay off the edge
+        inner = (env[0] + mg, env[1] + mg, env[2] - mg, env[3] - mg)
         if self.config.workspace_mm is not None:
             ws = self.config.workspace_mm
             if ws[0] < env[0] - eps or ws[1] < env[1] - eps or ws[2] > env[2] + eps or ws[3] > env[3] + eps:
@@ -479,9 +522,10 @@ class Grbl:
                     f"workspace {ws} (scene/work frame) is outside the machine's travel {env} "
                     f"($130/$131 with work offset {wco[:2]})"
                 )
+            ws = (max(ws[0], inner[0]), max(ws[1], inner[1]), min(ws[2], inner[2]), min(ws[3], inner[3]))
         else:
-            ws = (max(TOKEN_MM[0], env[0]), max(TOKEN_MM[1], env[1]),
-                  min(TOKEN_MM[2], env[2]), min(TOKEN_MM[3], env[3]))
+            ws = (max(TOKEN_MM[0], inner[0]), max(TOKEN_MM[1], inner[1]),
+                  min(TOKEN_MM[2], inner[2]), min(TOKEN_MM[3], inner[3]))
             if not (ws[2] > ws[0] and ws[3] > ws[1]):
                 raise GrblConfigError(
                     f"the 145 mm token does not overlap the machine's travel {env} in the work "
@@ -494,9 +538,12 @@ class Grbl:
         return GrblLimits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace_mm=tuple(float(v) for v in ws))  # type: ignore[arg-type]
 
     def close(self) -> None:
-        """Stop the threads and close the transport (does not move the machine)."""
+        """Stop the threads and close the transport (does not move the machine); restores `$10`
+        if connect() changed it and the machine is at rest."""
         if self._fault is not None and self._connected:
             self._stop_done.wait(2.0)  # let the stop sequence reach the machine first
+        if self._restore_status_mask is not None and self._connected and not self._closing:
+            self._restore_mask()
         self._closing = True
         self._stream_cancel.set()
         # join every thread before closing the port: a reader still inside read() on a closed
@@ -511,6 +558,23 @@ class Grbl:
         self._connected = False
         with self._cond:
             self._cond.notify_all()
+
+    def _restore_mask(self) -> None:
+        mask, self._restore_status_mask = self._restore_status_mask, None
+        st = self._last_status
+        if (mask is None or self._silenced or isinstance(self._fault, GrblDisconnected)
+                or st is None or st.state not in ("Idle", "Alarm")):
+            log.warning("$10 left at its connect-time change (machine not at rest or link lost)")
+            return
+        fault, self._fault = self._fault, None  # a latched fault must not block the restore
+        try:
+            self._wait_pending_resolved(1.0)
+            self._await(self._send_line(P.setting_line(10, mask), "setting", timeout_s=1.0))
+        except Exception as exc:
+            log.warning("could not restore $10=%d: %s", mask, exc)
+        finally:
+            if self._fault is None:
+                self._fault = fault
 
     # ------------------------------------------------------------------ Gantry protocol
 
@@ -553,6 +617,28 @@ class Grbl:
     @property
     def fault(self) -> GrblFault | None:
         return self._fault
+
+    @property
+    def position_known(self) -> bool:
+        """False after connecting (the port open's DTR reset clears GRBL's position) and after
+        any reset the driver did not make from rest, until home() or confirm_position()."""
+        return self._position_known
+
+    def confirm_position(self) -> tuple[float, float]:
+        """On a machine without homing ($22=0): accept GRBL's reported position as true (the
+        user has checked the carriage against the work zero). Returns the position assumed, in
+        the work frame. With homing enabled, home() instead (GrblConfigError)."""
+        if self.settings is not None and self.settings.homing:
+            raise GrblConfigError("homing is enabled ($22=1): home the machine ($H) instead of "
+                                  "confirming its position")
+        st = self._last_status
+        if st is None:
+            raise GrblConfigError("no status report received yet")
+        if st.state == "Alarm":
+            raise GrblAlarm(None, "the machine is in the Alarm state: unlock ($X) first")
+        self._position_known = True
+        log.warning("position confirmed by the user: work (%.3f, %.3f) mm", st.x_mm, st.y_mm)
+        return st.x_mm, st.y_mm
 
     def drain_status(self) -> list[GrblStatus]:
         self._host_call()
@@ -674,16 +760,13 @@ class Grbl:
         self._stream_cancel.set()
         if self._streamer is not None and self._streamer is not threading.current_thread():
             self._streamer.join(timeout=2.0)
-        if self._closing or isinstance(self._fault, GrblDisconnected):
+        if self._closing or self._silenced or isinstance(self._fault, GrblDisconnected):
             return
         try:
-            self._write(P.JOG_CANCEL)
-            self._wait_pending_resolved(0.5)
-            self._write(P.JOG_CANCEL)  # lines that were still in GRBL's receive buffer
-        except GrblDisconnected:
-            return
-        with self._lock:
-            self._motion_active = False
+            self._stop_motion()
+        finally:
+            with self._lock:
+                self._motion_active = False
 
     def tracking(self) -> TrackingStats | None:
         """Tracking statistics of the last followed path (None before one finished)."""
@@ -727,7 +810,13 @@ class Grbl:
         self._write(P.FEED_HOLD)
 
     def resume(self) -> None:
-        """Cycle start `~` (after a feed hold)."""
+        """Cycle start `~` (after a feed hold). Refused while lines are still unanswered: GRBL
+        would run them (jogs buffered behind a hold start moving on resume); reset() instead."""
+        with self._lock:
+            n = len(self._pending)
+        if n:
+            raise PathError(f"{n} line(s) still buffered in GRBL: resuming would run them; "
+                            "reset() to flush them")
         self._write(P.CYCLE_START)
 
     def jog_cancel(self) -> None:
@@ -760,6 +849,7 @@ class Grbl:
                 self._homing = False
                 self._t_last_status = self._clock()
         self._wait_fresh_status()
+        self._position_known = True
 
     def check_mode(self, enable: bool) -> None:
         """`$C` toggles check mode; leaving it soft-resets the controller."""
@@ -777,11 +867,16 @@ class Grbl:
 
     def reset(self) -> None:
         """Soft reset (0x18): stops at once (ALARM:3 if moving), flushes everything, clears a
-        latched fault."""
+        latched fault. The position stays known only if a report showed the machine at rest."""
+        st = self._last_status
+        at_rest = st is not None and (st.state == "Idle" or (st.state == "Hold" and st.substate == 0))
+        keep = self._position_known and at_rest and not self._silenced
         self._stream_cancel.set()
         if self._streamer is not None and self._streamer is not threading.current_thread():
             self._streamer.join(timeout=2.0)
         with self._lock:
+            for p in self._pending:  # flushed by the reset: they get no reply
+                p.done.set()
             self._pending.clear()
             self._alarm_expected = True  # until a report after the reset says otherwise
             self._first_status_pending = True
@@ -791,7 +886,9 @@ class Grbl:
             self._motion_active = False
             self._wco = None
             self._cond.notify_all()
+        self._silenced = False
         self._soft_reset_and_wait()
+        self._position_known = keep
         with self._cond:
             self._last_status = None
             deadline = self._clock() + 1.0
@@ -832,6 +929,15 @@ class Grbl:
             raise GrblAlarm(None, "the machine is in the Alarm state: home ($H) or unlock ($X) first")
         if st is not None and st.state in ("Hold", "Door", "Sleep", "Home"):
             raise GrblFault(f"the machine is in the {st.state} state: resume() or reset() first")
+        if not self._position_known:
+            if self.settings is not None and self.settings.homing:
+                how = "home it first ($H; hapctl: --home, [rig] on_alarm = \"home\")"
+            else:
+                how = ("check the carriage against the work zero and confirm the position "
+                       "(confirm_position(); hapctl: --unlock)")
+            raise GrblPositionUnknown(
+                "the machine's position is unknown after a reset (GRBL counts from wherever it "
+                f"was reset): {how}; nothing was sent")
 
     def _require_no_stream(self) -> None:
         if self._streamer is not None and self._streamer.is_alive():
@@ -985,6 +1091,8 @@ class Grbl:
             t0 = self._clock()
             with self._lock:
                 self._follow_t0 = t0
+                self._path_first_ok_line_no = None
+                self._path_all_sent = False
             for (ts, te, x, y, feed) in segs:
                 line = P.jog_line(x, y, feed)
                 while True:
@@ -1008,6 +1116,8 @@ class Grbl:
                     return
                 rec = GrblCommand(now, t0 + te, x, y, feed, line)
                 self._send_line(line, "motion", rec)
+            with self._lock:
+                self._path_all_sent = True
             # all sent: wait for the machine to come to rest
             while not self._stream_cancel.is_set() and self._fault is None:
                 with self._lock:
@@ -1056,27 +1166,80 @@ class Grbl:
             self._stop_done.set()
 
     def _safe_stop(self) -> None:
-        """Jog cancel, let the lines in flight resolve, jog cancel again, then feed hold."""
+        """The fault stop: see _stop_motion."""
         try:
-            self._write_quiet(P.JOG_CANCEL)
-            deadline = self._clock() + 0.5
-            while self._clock() < deadline:
-                with self._lock:
-                    if not self._pending_unresolved():
-                        break
-                time.sleep(0.01)
-            self._write_quiet(P.JOG_CANCEL)
-            deadline = self._clock() + 1.0
-            while self._clock() < deadline:
-                st = self._last_status
-                if st is None or st.state not in ("Jog", "Run"):
-                    break
-                time.sleep(0.01)
-            self._write_quiet(P.FEED_HOLD)
+            self._stop_motion()
+        except Exception as exc:  # the stop must never raise into a thread and vanish
+            log.error("stop sequence failed: %r", exc)
         finally:
             with self._lock:
                 self._motion_active = False
             self._stop_done.set()
+
+    def _stop_motion(self, timeout_s: float = 5.0) -> str:
+        """Bring the machine to rest and leave it responsive; returns the final state.
+
+        Jog cancel (0x85; GRBL acts on it in the Jog state only), then wait until every line in
+        flight is answered: a jog parsed after the cancel has completed starts moving (GRBL's
+        suspend loop holds it until then), so a jog acknowledged after a cancel gets another
+        one. Done when a status report received after the last answer shows Idle (or Alarm).
+        Held (Hold:0, e.g. the pause button) GRBL parses nothing, and `~` would run what is
+        buffered: a soft reset flushes it (from rest, the position survives). Never a feed hold:
+        it would leave GRBL suspended (jogging.md). Gives up after timeout_s (logged)."""
+        deadline = self._clock() + timeout_s
+        while self._clock() < deadline:
+            if self._closing or self._silenced or isinstance(self._fault, GrblDisconnected):
+                return "unknown"
+            with self._lock:
+                mark = self._line_no
+            self._write_quiet(P.JOG_CANCEL)
+            # every line still in GRBL's buffers is answered (or lost to a reset)
+            while self._clock() < deadline:
+                with self._lock:
+                    if not self._pending_unresolved():
+                        break
+                    st = self._last_status
+                if st is not None and st.state in ("Hold", "Door") and st.substate in (0, None):
+                    break  # held: nothing more will be parsed
+                time.sleep(0.005)
+            with self._lock:
+                acked_after = self._last_ok_line_no > mark
+                after = self._line_no
+            if acked_after:
+                continue  # a jog was accepted after the cancel: cancel it too
+            # a report generated after the last answer
+            st = None
+            while self._clock() < deadline:
+                with self._lock:
+                    if self._last_status_line_no > after:
+                        st = self._last_status
+                if st is not None and not (st.state in ("Jog", "Run", "Home")
+                                           or (st.state == "Hold" and st.substate == 1)):
+                    break
+                st = None
+                time.sleep(0.005)
+            if st is None:
+                break
+            with self._lock:
+                if self._last_ok_line_no > mark:
+                    continue  # a late answer: go round again
+            if st.state == "Hold":
+                log.warning("GRBL held (Hold:0) while stopping: soft reset to flush its buffers")
+                self._reset_from_rest()
+                return "Idle"
+            return st.state
+        log.error("the machine did not report rest within %.1f s of the stop", timeout_s)
+        return "unknown"
+
+    def _reset_from_rest(self) -> None:
+        """Soft reset while at rest: GRBL keeps its position (no ALARM:3), the driver too."""
+        with self._lock:
+            self._keep_position_on_banner = self._position_known
+            self._expect_banner = True
+            self._banner_event.clear()
+        self._write_quiet(P.SOFT_RESET)
+        if not self._banner_event.wait(self.config.banner_timeout_s):
+            log.error("no banner after the soft reset")
 
     def _pending_unresolved(self) -> bool:
         return any(p.reply is None for p in self._pending)
@@ -1128,11 +1291,30 @@ class Grbl:
         if self._garbage > self.config.max_garbage_lines:
             self._set_fault(GrblProtocolError(f"garbage on the line ({why}): {raw[:60]!r}"))
 
+    def _bad_status(self, raw: bytes, why: str, t: float) -> None:
+        """A status report the link garbled: skipped and counted (as UGS and cncjs do); more than
+        max_bad_status within bad_status_window_s is a fault."""
+        self.n_bad_status += 1
+        if not self._connected:
+            return
+        q = self._bad_status_times
+        q.append(t)
+        while q and q[0] < t - self.config.bad_status_window_s:
+            q.popleft()
+        log.warning("skipped an unparseable status report (%s): %r", why, raw[:60])
+        if len(q) > self.config.max_bad_status:
+            self._set_fault(GrblProtocolError(
+                f"{len(q)} unparseable status reports within {self.config.bad_status_window_s:g} s "
+                f"(a noisy link): last {raw[:60]!r}"))
+
     def _handle(self, raw: bytes, t: float) -> None:
         try:
             reply = P.parse_line(raw)
         except P.GrblParseError as exc:
-            self._garbage_line(raw, str(exc))
+            if raw.startswith(b"<"):
+                self._bad_status(raw, str(exc), t)
+            else:
+                self._garbage_line(raw, str(exc))
             return
         with self._cond:
             self._line_no += 1
@@ -1162,13 +1344,17 @@ class Grbl:
             p.done.set()
         self._pending.clear()
         self._wco = None
+        keep, self._keep_position_on_banner = self._keep_position_on_banner, False
+        self._position_known = keep
         if self._expect_banner or not self._connected:
             self._expect_banner = False
             self._banner_event.set()
             return
         self._banner_event.set()
+        self._silenced = True  # send nothing more: the controller lost its queue and position
         self._set_fault(GrblProtocolError(
-            f"the controller reset unexpectedly ({reply.text!r}): motion and queued lines are lost"
+            f"the controller reset unexpectedly ({reply.text!r}): motion and queued lines are lost, "
+            "the position is unknown; nothing more was sent"
         ), stop=False)
 
     def _on_response(self, reply: P.Ok | P.ErrorReply, t: float, n: int) -> None:
@@ -1185,6 +1371,8 @@ class Grbl:
                 self._acks_since_status += 1
                 if p.record is not None:
                     p.record.t_ack_s = t
+                if self._path_first_ok_line_no is None and self._streamer is not None and self._streamer.is_alive():
+                    self._path_first_ok_line_no = n
             return
         if p.kind == "motion":
             self._last_ok_line_no = n
@@ -1228,6 +1416,52 @@ class Grbl:
                 self._set_fault(GrblAlarm(None, "the controller reports the Alarm state"))
         elif self._alarm_expected and not self._expect_banner:
             self._alarm_expected = False
+        if self._connected and self._fault is None:
+            self._check_interrupted(st, n)
+            self._check_lost_ok(st, t, n)
+
+    def _check_interrupted(self, st: P.Status, n: int) -> None:
+        """Mid-path Idle/Hold/Door, or a limit, hold or door pin while moving: a fault."""
+        following = self._streamer is not None and self._streamer.is_alive()
+        moving = following or self._motion_active
+        pins = set(st.pins or "") & set("XYZHD")
+        if moving and pins:
+            names = {"X": "X limit", "Y": "Y limit", "Z": "Z limit", "H": "feed hold", "D": "door"}
+            self._set_fault(GrblInterrupted(
+                "input pin triggered while moving: " + ", ".join(names[c] for c in sorted(pins))
+                + f" (Pn:{st.pins})"))
+            return
+        first = self._path_first_ok_line_no
+        if following and first is not None and n > first and not self._path_all_sent:
+            if st.state in ("Idle", "Hold", "Door"):
+                what = st.state + (f":{st.substate}" if st.substate is not None else "")
+                self._set_fault(GrblInterrupted(
+                    f"the machine reported {what} in the middle of the path (feed hold, the "
+                    "pause button, a door, or the stream ran dry)"))
+
+    def _check_lost_ok(self, st: P.Status, t: float, n: int) -> None:
+        """A line answered while its `ok` was lost on the link: GRBL's receive buffer is empty
+        and a planner block is free (nothing waits to be parsed) in three reports in a row."""
+        if self._homing or not self._pending or st.rx_free is None or st.planner_free is None:
+            self._drained_reports = 0
+            return
+        drained = (st.rx_free >= self.config.rx_buffer_bytes and st.planner_free >= 1
+                   and st.state not in ("Hold", "Door", "Home", "Alarm", "Sleep"))
+        self._drained_reports = self._drained_reports + 1 if drained else 0
+        if self._drained_reports < 3:
+            return
+        p = self._pending[0]
+        if p.reply is not None or t - p.t_sent <= self.config.lost_ok_s:
+            return
+        self._pending.popleft()
+        p.reply = P.Ok()
+        p.done.set()
+        self.n_lost_ok += 1
+        if p.kind == "motion":
+            self._last_ok_line_no = n
+            if p.record is not None:
+                p.record.t_ack_s = t
+        log.warning("the ok of %r was lost on the link (GRBL's buffer is empty): counted as answered", p.line)
 
     # ------------------------------------------------------------------ polling & watchdogs
 
@@ -1246,6 +1480,8 @@ class Grbl:
                 next_t = now + period
             if isinstance(self._fault, GrblDisconnected):
                 return
+            if self._silenced:
+                continue
             try:
                 self._write(P.STATUS_QUERY)
             except GrblDisconnected:

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 
 class GrblFault(RuntimeError):
-    """A fault of the machine or the link. The driver has already tried to stop the machine
-    (jog cancel, then feed hold) when one of these is raised; every record received before the
+    """A fault of the machine or the link. The driver has already stopped the machine (jog
+    cancel until a status report shows it at rest, a soft reset where it was held with lines
+    still buffered) when one of these is raised; every record received before the
     fault stays available through drain_status() / drain_commands()."""
 
 
@@ -46,6 +47,17 @@ class GrblWatchdog(GrblFault):
 class GrblProtocolError(GrblFault):
     """Something on the line is not GRBL 1.1 talking normally (garbage, an unexpected reset,
     an `ok` that answers nothing)."""
+
+
+class GrblPositionUnknown(GrblFault):
+    """The machine's position is not known (after a power-up, DTR or unexpected reset, GRBL
+    reports wherever it was reset as its position): home it (`$H`) or, on a machine without
+    homing, confirm the position (`Grbl.confirm_position`). Nothing was sent."""
+
+
+class GrblInterrupted(GrblFault):
+    """The machine stopped or was held in the middle of a path (an Idle, Hold or Door report,
+    or a limit, feed-hold or door pin in `Pn:`): the pause button on the machine stops the run."""
 
 
 class GrblFirmwareError(GrblFault):

@@ -98,6 +98,7 @@ class FakeGrbl:
         self.error_on_jog: tuple[int, int] | None = None
         self.reset_on_jog: int | None = None
         self.freeze_status = False
+        self.home_to_origin = False  # $H leaves the fake where it is (its switches are there)
         self.fault_pos: tuple[float, float] | None = None
         self.queued_at_fault_mm = math.nan
         self.disconnected = False
@@ -126,10 +127,10 @@ class FakeGrbl:
     def realtime_bytes(self) -> bytes:
         return b"".join(b for _, b in self.realtime)
 
-    def saw_cancel_then_hold(self) -> bool:
+    def saw_cancel_without_hold(self) -> bool:
+        """A jog cancel was sent and no feed hold (which would leave GRBL suspended)."""
         rt = self.realtime_bytes().replace(b"?", b"")
-        i = rt.find(b"\x85")
-        return i >= 0 and rt.find(b"!", i) > i
+        return b"\x85" in rt and b"!" not in rt
 
     def jog_lines(self) -> list[str]:
         return [line for _, line in self.received if line.startswith("$J=")]
@@ -264,7 +265,8 @@ class FakeGrbl:
         if self.state == "Home":
             if now >= self.homing_until:
                 self.state = "Idle"
-                self.pos = [0.0 if self.force_origin else -1.0, 0.0 if self.force_origin else -1.0, 0.0]
+                if self.home_to_origin:
+                    self.pos = [0.0 if self.force_origin else -1.0, 0.0 if self.force_origin else -1.0, 0.0]
                 self._out.extend(b"ok\r\n")
             return
         if self.state != "Jog":

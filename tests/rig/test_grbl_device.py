@@ -21,6 +21,7 @@ from rig.grbl import (
     GrblDisconnected,
     GrblError,
     GrblFirmwareError,
+    GrblPositionUnknown,
     GrblProtocolError,
     GrblTimeout,
     GrblWatchdog,
@@ -44,9 +45,12 @@ def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
     return pred()
 
 
-def connect(fake: FakeGrbl, **cfg) -> Grbl:
+def connect(fake: FakeGrbl, *, home: bool = True, **cfg) -> Grbl:
+    """Connect and home (a port open resets GRBL's position: the driver moves only after $H)."""
     g = Grbl(SerialTransport(fake.port), GrblConfig(**cfg), port_name=fake.port)
     g.connect()
+    if home:
+        g.home()
     return g
 
 
@@ -66,7 +70,7 @@ def path(duration_s: float = 1.5, start=(10.0, 10.0), n: int = 151) -> tuple[np.
 
 
 def assert_stopped(fake: FakeGrbl) -> None:
-    assert wait_for(fake.saw_cancel_then_hold), f"no jog cancel then hold: {fake.realtime_bytes()!r}"
+    assert wait_for(fake.saw_cancel_without_hold), f"no jog cancel, or a hold: {fake.realtime_bytes()!r}"
     assert wait_for(fake.stopped), f"machine still moving: {fake.state}, {len(fake.blocks)} blocks"
 
 
@@ -136,7 +140,8 @@ def test_connect_reads_settings_limits_and_passes_the_gantry_checker(rig) -> Non
     _, g = rig
     assert g.limits.vmax_mm_s == (120.0, 120.0)  # $110 = 7200 mm/min
     assert g.limits.amax_mm_s2 == (500.0, 500.0)
-    assert g.limits.workspace_mm == (0.0, 0.0, 145.0, 145.0)  # the token inside 200 mm of travel
+    # the token inside 200 mm of travel, 0.05 mm off the soft-limit edge (float32 in GRBL)
+    assert g.limits.workspace_mm == (0.05, 0.05, 145.0, 145.0)
     assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
     assert g.position_mm() == (10.0, 10.0)
     assert g.build_options is not None and "Z" in g.build_options.codes
@@ -187,7 +192,7 @@ def test_soft_limit_box_inferred_when_the_build_options_do_not_say() -> None:
     try:
         assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
         assert "inferred" in g.envelope_source
-        assert g.limits.workspace_mm == (0.0, 0.0, 145.0, 145.0)
+        assert g.limits.workspace_mm == (0.05, 0.05, 145.0, 145.0)
     finally:
         g.close()
         fake.close()
@@ -227,7 +232,7 @@ def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
     assert len(status) >= 1.5 * cfg.poll_hz * 0.7
     devices.check_gantry(g)
     stats = g.tracking()
-    assert stats is not None and stats.n_reports >= 20
+    assert stats is not None and stats.n_reports >= 1.5 * cfg.poll_hz * 0.7
     assert stats.rms_at_lag_mm < 0.5  # the fake follows jogs exactly; lag from the lookahead
     assert g.position_mm() == pytest.approx((x[-1], y[-1]), abs=0.01)
 
@@ -296,7 +301,7 @@ def test_stop_during_follow(rig) -> None:
 
 def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
     fake = FakeGrbl(alarm_at_start=True)
-    g = connect(fake)
+    g = connect(fake, home=False)
     try:
         assert g.alarm_on_connect and g.state == "Alarm"
         with pytest.raises(GrblAlarm, match=r"\$H"):
@@ -304,9 +309,17 @@ def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
         assert fake.jog_lines() == []
         g.unlock()
         assert wait_for(lambda: g.state == "Idle")
+        # unlocked, but with homing enabled the position after the reset means nothing
+        with pytest.raises(GrblPositionUnknown, match=r"home it"):
+            g.move_to(20.0, 20.0)
+        with pytest.raises(GrblConfigError, match=r"\$22=1"):
+            g.confirm_position()
+        assert fake.jog_lines() == []
+        g.home()
         g.move_to(20.0, 20.0, 6000)
         g.wait(5)
         assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
+        fake.home_to_origin = True
         g.home()
         assert wait_for(lambda: g.position_mm() == (0.0, 0.0))
     finally:
@@ -368,9 +381,11 @@ def test_alarm_during_a_jog() -> None:
         assert all(s.t_host_s <= time.monotonic() for s in status)
         with pytest.raises(GrblAlarm):
             g.wait(1)
-        # recovery: a soft reset clears it, unlock, move again
+        # recovery: a soft reset clears it; the position is not trusted after a hard limit
         g.reset()
-        g.unlock()
+        with pytest.raises(GrblAlarm):
+            g.move_to(30.0, 30.0, 6000)
+        g.home()
         g.move_to(30.0, 30.0, 6000)
         g.wait(5)
         assert g.position_mm() == pytest.approx((30.0, 30.0), abs=1e-3)
@@ -479,7 +494,7 @@ def test_host_watchdog() -> None:
 
 def test_context_manager_stops_on_exception() -> None:
     fake = FakeGrbl()
-    g = Grbl(SerialTransport(fake.port), GrblConfig(), port_name=fake.port)
+    g = connect(fake)
     try:
         with pytest.raises(KeyError), g:
             g.follow(*path(3.0))
