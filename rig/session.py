@@ -6,6 +6,7 @@ Each returns a plain dict (JSON-ready) and raises the drivers' typed exceptions 
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -16,7 +17,9 @@ from typing import Any
 import numpy as np
 
 from rig.grbl import Grbl, GrblConfig, GrblStatus
-from rig.grbl.errors import GrblFault
+from rig.grbl.errors import GrblConfigError, GrblFault
+
+log = logging.getLogger(__name__)
 
 
 class TrajectoryFileError(ValueError):
@@ -211,6 +214,7 @@ def run_follow(
     safe_feed_mm_min: float | None = None,
     record: str | Path | None = None,
     unlock: bool = False,
+    home: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Connect, move to the path's start at a safe feed, follow the path, report tracking.
@@ -220,12 +224,7 @@ def run_follow(
     cfg = config or GrblConfig()
     say = progress or (lambda _msg: None)
     with Grbl.open(port, cfg) as g:
-        if g.state == "Alarm":
-            if not unlock:
-                from rig.grbl.errors import GrblAlarm
-
-                raise GrblAlarm(None, "the machine is in the Alarm state: home it, or pass --unlock")
-            g.unlock()
+        ready_position(g, home=home, unlock=unlock, say=say)
         # refuse a bad path before the first move (the same check follow() makes, start aside)
         x0, y0, x1, y1 = g.limits.workspace_mm
         out = (x_mm < x0) | (x_mm > x1) | (y_mm < y0) | (y_mm > y1)
@@ -271,6 +270,45 @@ def run_follow(
     return result
 
 
+def ready_position(g: Grbl, *, home: bool = False, unlock: bool = False,
+                   say: Callable[[str], None] | None = None) -> str:
+    """Make the machine's position known after the port open's reset, or refuse.
+
+    `home`: run `$H` (needs `$22=1`). `unlock`, on a machine without homing (`$22=0`): `$X` if
+    in Alarm and accept GRBL's position as the truth (it counts from wherever the board was
+    reset: the carriage must be where it was, with the G54 zero set); the assumption is said.
+    With homing enabled only `$H` makes the position known. Returns what was done."""
+    from rig.grbl.errors import GrblAlarm, GrblPositionUnknown
+
+    tell = say or log.warning
+    homing = g.settings is not None and g.settings.homing
+    if home:
+        if not homing:
+            raise GrblConfigError("--home: homing is disabled on the machine ($22=0)")
+        tell("homing ($H)")
+        g.home()
+        return "homed"
+    if g.position_known:
+        return "known"
+    if homing:
+        raise GrblPositionUnknown(
+            f"the machine{' is in Alarm and' if g.state == 'Alarm' else ''} lost its position "
+            "in the reset of the port open: home it (--home; [rig] on_alarm = \"home\")"
+            + ("; --unlock cannot stand in for homing when $22=1" if unlock else ""))
+    if not unlock:
+        if g.state == "Alarm":
+            raise GrblAlarm(None, "the machine is in the Alarm state: check it and pass --unlock")
+        raise GrblPositionUnknown(
+            "without homing ($22=0) GRBL counts from wherever it was reset: check the carriage "
+            "against the work zero and pass --unlock to accept its reported position")
+    if g.state == "Alarm":
+        g.unlock()
+    x, y = g.confirm_position()
+    tell(f"--unlock: assuming the carriage is at work ({x:.3f}, {y:.3f}) mm, as GRBL reports "
+         "after its reset (machine position = where the board was reset, G54 from EEPROM)")
+    return "assumed"
+
+
 def write_records(path: str | Path, commands: list[Any], status: list[Any]) -> None:
     """Commands and status reports as one CSV (kind, times, position, feed, state, line)."""
     p = Path(path)
@@ -298,6 +336,7 @@ def run_calibration(
     settle_s: float = 0.3,
     frames_per_point: int = 5,
     unlock: bool = False,
+    home: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> Any:
     """Grid calibration. Returns the Calibration; raises CalibrationError over the threshold."""
@@ -306,12 +345,7 @@ def run_calibration(
 
     cfg = config or GrblConfig()
     with Grbl.open(gantry_port, cfg) as g:
-        if g.state == "Alarm":
-            if not unlock:
-                from rig.grbl.errors import GrblAlarm
-
-                raise GrblAlarm(None, "the machine is in the Alarm state: home it, or pass --unlock")
-            g.unlock()
+        ready_position(g, home=home, unlock=unlock)
         pts = grid_points(g.limits.workspace_mm, grid[0], grid[1], margin_mm)
         with Camera(camera_source) as cam:
             cap = capture_grid(g, cam, pts, feed_mm_min=feed_mm_min, settle_s=settle_s,

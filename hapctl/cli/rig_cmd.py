@@ -133,7 +133,8 @@ def follow(
     safe_feed: float = typer.Option(1500.0, "--safe-feed", help="Feed to the start point (mm/min)."),
     segment_s: float | None = typer.Option(None, "--segment-s", help="Jog segment duration (s)."),
     lookahead_s: float | None = typer.Option(None, "--lookahead-s", help="Motion queued ahead (s)."),
-    unlock: bool = typer.Option(False, "--unlock", help="Send $X if the machine is in the Alarm state."),
+    home: bool = typer.Option(False, "--home", help="Home the machine ($H) first: the port open's reset loses its position (needs $22=1)."),
+    unlock: bool = typer.Option(False, "--unlock", help="Without homing ($22=0): $X if in Alarm and accept the reported position (says what it assumes)."),
     record: Path | None = typer.Option(None, "--record", help="Write the commands and status reports as CSV."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary as the last line."),
 ) -> None:
@@ -152,7 +153,7 @@ def follow(
         raise _map_errors(exc) from None
     try:
         res = session.run_follow(gantry, t, x, y, config=cfg, safe_feed_mm_min=safe_feed,
-                                 record=record, unlock=unlock,
+                                 record=record, unlock=unlock, home=home,
                                  progress=None if json_out else typer.echo)
     except (GrblFault, TransportError) as exc:
         raise _fault_exit(exc) from None
@@ -182,7 +183,8 @@ def calibrate(
     feed: float = typer.Option(3000.0, "--feed", help="Feed between grid points (mm/min)."),
     settle_s: float = typer.Option(0.3, "--settle-s", help="Wait after Idle before grabbing frames (s)."),
     frames: int = typer.Option(5, "--frames", help="Frames averaged (median) per point."),
-    unlock: bool = typer.Option(False, "--unlock", help="Send $X if the machine is in the Alarm state."),
+    home: bool = typer.Option(False, "--home", help="Home the machine ($H) first: the port open's reset loses its position (needs $22=1)."),
+    unlock: bool = typer.Option(False, "--unlock", help="Without homing ($22=0): $X if in Alarm and accept the reported position (says what it assumes)."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary as the last line."),
 ) -> None:
     """Fit the image-to-gantry map over a grid; save it, or refuse (exit 1) over the threshold."""
@@ -212,7 +214,7 @@ def calibrate(
     try:
         cal = session.run_calibration(gantry, camera, config=cfg, grid=(nx, ny), margin_mm=margin_mm,
                                       tag_id=tag_id, threshold_mm=threshold_mm, feed_mm_min=feed,
-                                      settle_s=settle_s, frames_per_point=frames, unlock=unlock,
+                                      settle_s=settle_s, frames_per_point=frames, unlock=unlock, home=home,
                                       progress=progress)
         refused = None
     except CalibrationError as exc:
@@ -258,6 +260,7 @@ def run(
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last completed episode."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing run in --out."),
     report: bool = typer.Option(True, "--report/--no-report", help="Write the HTML report at the end."),
+    allow_no_soft_limits: bool = typer.Option(False, "--allow-no-soft-limits", help="Run on a machine with soft limits off ($20=0); the driver's workspace check is then the only guard."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary as the last line."),
 ) -> None:
     """Run an exploration on the rig (physical gantry or `hapctl sim serve`) and store it in --out.
@@ -268,6 +271,10 @@ def run(
     from hapctl.loop.rig_run import RigFault, load_rig_run_config, run_on_rig
 
     rig_cfg, cfg = load_rig_run_config(config, strategy=strategy, budget_mm=budget_mm, seed=seed)
+    if allow_no_soft_limits:
+        from dataclasses import replace
+
+        rig_cfg = replace(rig_cfg, require_soft_limits=False)
     try:
         summary = run_on_rig(rig_cfg, cfg, out, resume=resume, overwrite=overwrite, quiet=json_out)
     except RigFault as exc:

@@ -70,7 +70,9 @@ class RigConfig:
     gantry_baudrate: int = 115200
     biotac_baudrate: int = 1_000_000
     on_alarm: OnAlarm = "refuse"
-    """A machine in the Alarm state at start: refuse, unlock ($X) or home ($H) it."""
+    """The port open resets GRBL and loses its position (Alarm with homing enabled): refuse,
+    home ($H, needs $22=1) or, on a machine without homing, unlock ($X if in Alarm, then accept
+    the reported position)."""
     safe_feed_mm_min: float = 1500.0
     """Feed of the move into the workspace when the machine starts outside it (mm/min)."""
     host_watchdog_s: float | None = 5.0
@@ -94,6 +96,9 @@ class RigConfig:
     the full limits falls behind until the driver's stream watchdog stops it (docs/deploy.md)."""
     scene: str = "rig"
     """A name for what lies on the bed (recorded in the run and its report)."""
+    require_soft_limits: bool = True
+    """Refuse a machine with soft limits off ($20=0); `hapctl rig run --allow-no-soft-limits`
+    clears it."""
 
     def __post_init__(self) -> None:
         for name in ("gantry_port", "biotac_port", "calibration"):
@@ -237,15 +242,18 @@ def _open_gantry(rig_cfg: RigConfig) -> Any:
     except (OSError, RuntimeError) as exc:  # TransportError, GrblFault
         raise DeviceOpenError(f"gantry at {port}: cannot connect: {type(exc).__name__}: {exc}") from None
     try:
-        if g.state == "Alarm":
-            if rig_cfg.on_alarm == "refuse":
-                raise DeviceOpenError(
-                    f"gantry at {port}: the machine is in the Alarm state: home it ($H), or set "
-                    "[rig] on_alarm = \"home\" or \"unlock\"")
-            if rig_cfg.on_alarm == "home":
-                g.home()
-            else:
-                g.unlock()
+        if rig_cfg.require_soft_limits and g.settings is not None and not g.settings.soft_limits:
+            raise DeviceOpenError(
+                f"gantry at {port}: soft limits are off ($20=0): set $20=1 (needs homing, $22=1) "
+                "or run with --allow-no-soft-limits")
+        if not g.position_known and rig_cfg.on_alarm == "refuse":
+            raise DeviceOpenError(
+                f"gantry at {port}: the port open reset the machine and its position is unknown"
+                f"{' (Alarm)' if g.state == 'Alarm' else ''}: set [rig] on_alarm = \"home\" ($H; "
+                "needs $22=1) or, without homing, \"unlock\" (accept the reported position)")
+        from rig.session import ready_position
+
+        ready_position(g, home=rig_cfg.on_alarm == "home", unlock=rig_cfg.on_alarm == "unlock")
     except DeviceOpenError:
         g.close()
         raise

@@ -56,7 +56,7 @@ biotac_port = "{ends['biotac']}"
 camera = "{ends['camera']}"
 calibration = "{calibration}"
 scene = "leaf (virtual rig)"
-on_alarm = "unlock"  # a port open resets the board (DTR): the virtual machine keeps its position
+on_alarm = "home"  # a port open resets the board (DTR) and GRBL's position with it: $H
 # this machine's 2 cores run the simulated rig, the loop, its planner process and other jobs:
 # host stalls of a few tenths of a second happen, which the defaults (0.5 s) treat as faults
 stream_watchdog_s = 1.5
@@ -92,7 +92,7 @@ def calibrated(serve, tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("rig")
     out = subprocess.run([str(HAPCTL), "rig", "calibrate", "--gantry", serve["gantry"], "--camera",
                           serve["camera"], "--grid", "3x3", "--frames", "3", "--settle-s", "0.2",
-                          "--unlock", "--out", str(d / "cal.toml"), "--json"],
+                          "--home", "--out", str(d / "cal.toml"), "--json"],
                          capture_output=True, text=True, env=ENV, timeout=120)
     assert out.returncode == 0, out.stderr
     assert last_json(out.stdout)["rms_mm"] < 0.5

@@ -120,6 +120,7 @@ def test_grid_calibration_on_a_fake_gantry_and_camera() -> None:
     srv = FakeCameraServer(lambda: fake.work_pos, offset_mm=(8.0, -6.0))
     g = Grbl(SerialTransport(fake.port), GrblConfig(), port_name=fake.port)
     g.connect()
+    g.home()  # the port open reset GRBL's position
     cam = Camera(srv.url)
     try:
         pts = grid_points(g.limits.workspace_mm, 3, 3, 10.0)

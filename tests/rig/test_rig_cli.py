@@ -78,12 +78,12 @@ def test_follow_end_to_end(traj, tmp_path, capsys) -> None:
     fg = FakeGrbl(start=(20.0, 20.0))
     rec = tmp_path / "rec.csv"
     try:
-        code = main(["rig", "follow", "--gantry", fg.port, "--traj", str(traj), "--record", str(rec),
+        code = main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(traj), "--record", str(rec),
                      "--safe-feed", "6000", "--json"])
         out = capsys.readouterr().out
         assert code == 0, out
         s = last_json(out)
-        assert 40 <= s["segments"] <= 2.0 / 0.015 + 1 and s["status_reports"] >= 30  # 15..50 ms each
+        assert 40 <= s["segments"] <= 2.0 / 0.015 + 1 and s["status_reports"] >= 15  # 15..50 ms each; 10 Hz
         assert s["tracking"]["rms_at_lag_mm"] < 0.5
         assert s["final_position_mm"] == pytest.approx([100.0, 50.0], abs=0.01)
         # the move to the start came first, at the safe feed
@@ -101,17 +101,17 @@ def test_follow_refuses_bad_input_without_moving(traj, tmp_path, capsys) -> None
         far = tmp_path / "far.csv"
         t = np.linspace(0, 1, 11)
         write_traj(far, t, 60 + 100 * t, 50 + 0 * t)
-        assert main(["rig", "follow", "--gantry", fg.port, "--traj", str(far)]) == 2
+        assert main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(far)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error:") and "outside the workspace" in err and "Traceback" not in err
         assert fg.jog_lines() == []
         bad = tmp_path / "bad.csv"
         bad.write_text("t_s,x_mm\n0,1\n")
-        assert main(["rig", "follow", "--gantry", fg.port, "--traj", str(bad)]) == 2
+        assert main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(bad)]) == 2
         assert "lacks column(s) y_mm" in capsys.readouterr().err
-        assert main(["rig", "follow", "--gantry", fg.port, "--traj", str(tmp_path / "none.csv")]) == 2
+        assert main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(tmp_path / "none.csv")]) == 2
         assert "not found" in capsys.readouterr().err
-        assert main(["rig", "follow", "--gantry", fg.port, "--traj", str(traj), "--workspace", "1,2"]) == 2
+        assert main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(traj), "--workspace", "1,2"]) == 2
         assert "--workspace" in capsys.readouterr().err
     finally:
         fg.close()
@@ -121,10 +121,10 @@ def test_follow_fault_stops_and_exits_1(traj, capsys) -> None:
     fg = FakeGrbl(start=(60.0, 50.0))
     fg.alarm_on_jog = 10
     try:
-        code = main(["rig", "follow", "--gantry", fg.port, "--traj", str(traj)])
+        code = main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(traj)])
         err = capsys.readouterr().err
         assert code == 1 and "error: GrblAlarm: GRBL ALARM:1: Hard limit" in err
-        assert fg.saw_cancel_then_hold() and fg.stopped()
+        assert fg.saw_cancel_without_hold() and fg.stopped()
     finally:
         fg.close()
 
@@ -136,7 +136,7 @@ def test_calibrate_end_to_end(tmp_path, capsys) -> None:
     srv = FakeCameraServer(lambda: fg.work_pos, offset_mm=(5.0, 5.0))
     out = tmp_path / "cal.toml"
     try:
-        code = main(["rig", "calibrate", "--gantry", fg.port, "--camera", srv.url, "--out", str(out),
+        code = main(["rig", "calibrate", "--gantry", fg.port, "--home", "--camera", srv.url, "--out", str(out),
                      "--grid", "3x3", "--margin-mm", "15", "--settle-s", "0.05", "--frames", "3", "--feed", "7200",
                      "--json"])
         cap = capsys.readouterr()
@@ -146,12 +146,12 @@ def test_calibrate_end_to_end(tmp_path, capsys) -> None:
         assert "residual" in cap.out and "overall: RMS" in cap.out
         assert Calibration.load(out).tag_id == 5
         out2 = tmp_path / "cal2.toml"
-        code = main(["rig", "calibrate", "--gantry", fg.port, "--camera", srv.url, "--out", str(out2),
+        code = main(["rig", "calibrate", "--gantry", fg.port, "--home", "--camera", srv.url, "--out", str(out2),
                      "--grid", "3x3", "--margin-mm", "15", "--settle-s", "0.05", "--frames", "3", "--feed",
                      "7200", "--threshold-mm", "0.00001"])
         cap = capsys.readouterr()
         assert code == 1 and "over the" in cap.err and not out2.exists()
-        assert main(["rig", "calibrate", "--gantry", fg.port, "--camera", srv.url, "--grid", "1x9"]) == 2
+        assert main(["rig", "calibrate", "--gantry", fg.port, "--home", "--camera", srv.url, "--grid", "1x9"]) == 2
     finally:
         srv.close()
         fg.close()

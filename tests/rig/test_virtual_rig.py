@@ -75,7 +75,7 @@ def test_check_all_devices(serve, capsys) -> None:
 def test_calibrate_reaches_half_a_millimetre(serve, tmp_path, capsys) -> None:
     out = tmp_path / "cal.toml"
     code = main(["rig", "calibrate", "--gantry", serve["gantry"], "--camera", serve["camera"],
-                 "--out", str(out), "--json"])
+                 "--home", "--out", str(out), "--json"])
     cap = capsys.readouterr()
     assert code == 0, cap.err
     s = last_json(cap.out)
@@ -95,14 +95,25 @@ def gentle_path(tmp_path: Path, duration_s: float = 8.0) -> Path:
     return p
 
 
+def test_follow_refuses_without_homing_after_the_port_open(serve, tmp_path, capsys) -> None:
+    """The port open resets the board (DTR) and GRBL's position with it: no motion without $H."""
+    code = main(["rig", "follow", "--gantry", serve["gantry"], "--traj", str(gentle_path(tmp_path))])
+    cap = capsys.readouterr()
+    assert code == 1 and "GrblPositionUnknown" in cap.err and "--home" in cap.err
+    code = main(["rig", "follow", "--gantry", serve["gantry"], "--traj", str(gentle_path(tmp_path)),
+                 "--unlock"])
+    cap = capsys.readouterr()
+    assert code == 1 and "cannot stand in for homing" in cap.err
+
+
 def test_follow_tracks_a_planned_path(serve, tmp_path, capsys) -> None:
     code = main(["rig", "follow", "--gantry", serve["gantry"], "--traj", str(gentle_path(tmp_path)),
-                 "--json"])
+                 "--home", "--json"])
     cap = capsys.readouterr()
     assert code == 0, cap.err
     s = last_json(cap.out)
     tr = s["tracking"]
-    assert tr["n_reports"] >= 100
+    assert tr["n_reports"] >= 60  # 8 s at 10 Hz
     assert tr["rms_at_lag_mm"] < 1.0 and tr["lag_s"] < 0.3
     assert s["final_position_mm"] == pytest.approx([72.5, 72.5], abs=0.05)
 
@@ -122,7 +133,8 @@ def test_an_alarm_mid_path_stops_with_a_typed_error(serve, tmp_path, capsys) -> 
 
     th = threading.Thread(target=raise_alarm, daemon=True)
     th.start()
-    code = main(["rig", "follow", "--gantry", serve["gantry"], "--traj", str(gentle_path(tmp_path))])
+    code = main(["rig", "follow", "--gantry", serve["gantry"], "--traj", str(gentle_path(tmp_path)),
+                 "--home"])
     th.join()
     cap = capsys.readouterr()
     assert code == 1 and "GrblAlarm" in cap.err and "ALARM:1" in cap.err

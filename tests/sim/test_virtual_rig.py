@@ -203,6 +203,13 @@ class VirtualRigClient:
         self.buf = b""
         self.wco = (math.nan, math.nan)
         assert "Grbl 1.1h ['$' for help]" in self.wait_for(lambda ln: ln.startswith("Grbl"), 5.0)
+        self.home()
+
+    def home(self) -> None:
+        """After a port open (a DTR reset: MPos 0 wherever the carriage is): buffer state in the
+        reports ($10=3, the virtual rig has the stock $10=1), then $H finds the carriage."""
+        assert self.command("$10=3")[-1] == "ok"
+        assert self.command("$H", timeout=15.0)[-1] == "ok"
 
     # gantry ----------------------------------------------------------------------------------
     def _read_some(self) -> list[str]:
@@ -253,7 +260,7 @@ class VirtualRigClient:
         raise AssertionError("the gantry did not come to rest")
 
     def reset(self) -> None:
-        """Soft reset, unlock, move to the workspace centre."""
+        """Soft reset (GRBL keeps its position), unlock, move to the workspace centre."""
         self.gantry.write(b"\x18")
         self.wait_for(lambda ln: ln.startswith("Grbl"))
         self.read_lines(0.05)
@@ -317,7 +324,7 @@ def test_status_reports_and_settings(vrig: VirtualRigClient) -> None:
     s = vrig.status()
     assert (s["state"], s["x"], s["y"], s["bf"], s["rx"]) == ("Idle", 72.5, 72.5, 15, 128)
     assert vrig.wco == (-7.5, -7.5) and (s["mx"], s["my"]) == (65.0, 65.0)  # machine zero at the workspace corner
-    assert "[OPT:VZ,15,128]" in vrig.command("$I")
+    assert "[OPT:VZL,15,128]" in vrig.command("$I")  # L: --no-homing-lock
     out = vrig.command("$$")
     settings = dict(line.split("=", 1) for line in out if line.startswith("$"))
     assert settings["$110"] == "7200.000" and settings["$120"] == "500.000"
@@ -505,8 +512,15 @@ def test_rig_drivers_run_unmodified(vrig: VirtualRigClient) -> None:
     try:
         g = rig_grbl.Grbl.open(vrig.info["gantry"])
         try:
-            assert g.limits.workspace_mm == (7.5, 7.5, 137.5, 137.5)  # inferred from $$, $I, WCO
+            # inferred from $$, $I, WCO; 0.05 mm inside the soft limits
+            assert g.limits.workspace_mm == pytest.approx((7.55, 7.55, 137.45, 137.45))
             assert g.limits.vmax_mm_s == (120.0, 120.0) and g.limits.amax_mm_s2 == (500.0, 500.0)
+            assert not g.position_known  # the port open reset the board
+            g.home()
+            assert g.position_mm() == pytest.approx((7.5, 7.5))  # the switches: machine zero
+            g.move_to(72.5, 72.5, 6000)
+            g.wait(10)
+            g.drain_status()
             x0, y0 = g.position_mm()
             t = np.linspace(0.0, 1.5, 151)
             x, y = x0 + 15 * np.sin(2 * np.pi * t / 1.5), y0 + 8 * np.sin(4 * np.pi * t / 1.5)
@@ -538,6 +552,7 @@ def test_rig_drivers_run_unmodified(vrig: VirtualRigClient) -> None:
         vrig.gantry = serial.Serial(vrig.info["gantry"], 115200, timeout=0.05)
         vrig.buf = b""
         vrig.wait_for(lambda ln: ln.startswith("Grbl"), 5.0)  # opening resets the board
+        vrig.home()
 
 
 def test_disconnect_and_reconnect(vrig: VirtualRigClient) -> None:
