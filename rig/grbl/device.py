@@ -55,6 +55,7 @@ from rig.transport import TransportClosed
 log = logging.getLogger(__name__)
 
 TOKEN_MM = (0.0, 0.0, 145.0, 145.0)
+IDLE_FLUSH_MARGIN_S = 0.1  # Idle this long before the last accepted jog was due: flushed
 INCH_MM = 25.4
 
 
@@ -356,6 +357,7 @@ class Grbl:
         self._restore_status_mask: int | None = None
         self._path_first_ok_line_no: int | None = None  # during follow(): the first motion ok
         self._path_all_sent = False
+        self._last_acked_due = -math.inf  # host time the latest accepted jog was due to end
 
     # ------------------------------------------------------------------ opening / closing
 
@@ -1093,6 +1095,7 @@ class Grbl:
                 self._follow_t0 = t0
                 self._path_first_ok_line_no = None
                 self._path_all_sent = False
+                self._last_acked_due = -math.inf
             for (ts, te, x, y, feed) in segs:
                 line = P.jog_line(x, y, feed)
                 while True:
@@ -1371,6 +1374,7 @@ class Grbl:
                 self._acks_since_status += 1
                 if p.record is not None:
                     p.record.t_ack_s = t
+                    self._last_acked_due = max(self._last_acked_due, p.record.t_due_s)
                 if self._path_first_ok_line_no is None and self._streamer is not None and self._streamer.is_alive():
                     self._path_first_ok_line_no = n
             return
@@ -1417,10 +1421,10 @@ class Grbl:
         elif self._alarm_expected and not self._expect_banner:
             self._alarm_expected = False
         if self._connected and self._fault is None:
-            self._check_interrupted(st, n)
+            self._check_interrupted(st, n, t)
             self._check_lost_ok(st, t, n)
 
-    def _check_interrupted(self, st: P.Status, n: int) -> None:
+    def _check_interrupted(self, st: P.Status, n: int, t: float) -> None:
         """Mid-path Idle/Hold/Door, or a limit, hold or door pin while moving: a fault."""
         following = self._streamer is not None and self._streamer.is_alive()
         moving = following or self._motion_active
@@ -1433,11 +1437,15 @@ class Grbl:
             return
         first = self._path_first_ok_line_no
         if following and first is not None and n > first and not self._path_all_sent:
-            if st.state in ("Idle", "Hold", "Door"):
+            # Idle with accepted jogs still due later: GRBL flushed them (a jog cancel or a
+            # hold by someone else). Idle after the jogs ran out is a late stream, which the
+            # stream watchdog judges.
+            flushed = st.state == "Idle" and self._last_acked_due - t > IDLE_FLUSH_MARGIN_S
+            if flushed or st.state in ("Hold", "Door"):
                 what = st.state + (f":{st.substate}" if st.substate is not None else "")
                 self._set_fault(GrblInterrupted(
-                    f"the machine reported {what} in the middle of the path (feed hold, the "
-                    "pause button, a door, or the stream ran dry)"))
+                    f"the machine reported {what} in the middle of the path with motion still "
+                    "queued (a jog cancel or feed hold from elsewhere, the pause button, a door)"))
 
     def _check_lost_ok(self, st: P.Status, t: float, n: int) -> None:
         """A line answered while its `ok` was lost on the link: GRBL's receive buffer is empty

@@ -217,23 +217,50 @@ def test_a_pin_mid_path_stops_the_run(rig, pin: str) -> None:
     assert len(emu.jog_lines()) < len(t) / 5  # the stream stopped
 
 
-def test_idle_mid_path_is_an_interruption(rig) -> None:
-    emu, g = rig
+def test_a_jog_cancel_from_elsewhere_mid_path_is_an_interruption() -> None:
+    # long segments with 1 s queued: the flush leaves accepted jogs due well after the Idle
+    emu = EmulatedGrbl(settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0})
+    g = open_driver(emu, segment_s=0.2, lookahead_s=1.0, max_queued_blocks=12)
+    try:
+        t, x, y = path(3.0)
+        g.move_to(float(x[0]), float(y[0]), 3000)
+        g.wait(10)
+        has_room = g._planner_has_room
+        t_cancel = [math.inf]
+
+        def paused() -> bool:  # nothing in flight at the cancel, nothing sent for 0.4 s after
+            return not (-0.3 < time.monotonic() - t_cancel[0] < 0.4) and has_room()
+
+        g._planner_has_room = paused  # type: ignore[method-assign]
+        g.follow(t, x, y)
+        time.sleep(0.7)
+        t_cancel[0] = time.monotonic() + 0.3
+        time.sleep(0.3)
+        emu.do(lambda e: e.receive(b"\x85"))  # another program's jog cancel
+        with pytest.raises(GrblInterrupted, match="Idle in the middle of the path"):
+            g.wait(10)
+        assert g.wait_stopped(5)
+        at_rest_and_responsive(g, emu)
+    finally:
+        g.close()
+        emu.stop()
+
+
+def test_idle_after_the_stream_ran_late_is_left_to_the_stream_watchdog(rig) -> None:
+    _emu, g = rig
     t, x, y = path(2.0)
     g.move_to(float(x[0]), float(y[0]), 3000)
     g.wait(10)
     has_room = g._planner_has_room
     t_start = time.monotonic()
 
-    def starved() -> bool:  # the host stalls for 0.6 s at 0.6 s: the queue runs dry
-        return not (0.6 < time.monotonic() - t_start < 1.2) and has_room()
+    def starved() -> bool:  # the host stalls 0.45 s: the queue runs dry, GRBL idles
+        return not (0.6 < time.monotonic() - t_start < 1.05) and has_room()
 
     g._planner_has_room = starved  # type: ignore[method-assign]
     g.follow(t, x, y)
-    with pytest.raises(GrblInterrupted, match="Idle in the middle of the path"):
-        g.wait(10)
-    assert g.wait_stopped(5)
-    at_rest_and_responsive(g, emu)
+    g.wait(10)  # within the 0.5 s stream watchdog: no fault
+    assert any(s.state == "Idle" for s in g._follow_status[5:-5])
 
 
 # --- noisy links ------------------------------------------------------------------------------
