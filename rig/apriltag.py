@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.camera import CameraFrozen
+from rig.camera import CameraError, CameraFrozen
 
 # OpenCV output index for each canonical corner (TL, TR, BR, BL). Checked by a test.
 CORNER_ORDER: tuple[int, int, int, int] = (0, 1, 2, 3)
@@ -144,14 +144,32 @@ class TagObservation:
     v_px: float = math.nan
 
 
+class CameraMoved(CameraError):
+    """The camera no longer sees the bed as it did when calibrated: the fixed bed tags moved
+    (the camera or the bed was bumped), or the frames have another size. Recalibrate."""
+
+
+def check_image_size(calibration: Any, width: int, height: int) -> None:
+    """Raise CameraMoved when frames of width x height cannot use `calibration` (a
+    rig.calibration.Calibration; an image_size of (0, 0) is not checked)."""
+    size = tuple(getattr(calibration, "image_size", (0, 0)) or (0, 0))
+    if size != (0, 0) and size != (width, height):
+        raise CameraMoved(
+            f"the camera delivers {width}x{height} frames but the calibration was made at "
+            f"{size[0]}x{size[1]}: set the camera to that resolution or recalibrate")
+
+
 class TagTracker:
     """Tracks one tag on a camera's frames on a thread. Satisfies hapctl.devices.PoseSource.
 
     `mapping` turns an image point (px) into bed millimetres: a 3x3 homography array, or any
-    object with `image_to_bed(points) -> (N, 2)` (rig.calibration.Calibration)."""
+    object with `image_to_bed(points) -> (N, 2)` (rig.calibration.Calibration). With a
+    calibration, frames of another size than its `image_size` and fixed bed tags seen more than
+    `bump_px` from where they were calibrated (the median over the last 10 frames that show
+    them) are a `CameraMoved` fault: a bumped camera stops the run."""
 
     def __init__(self, camera: Any, mapping: Any, tag_id: int, detector: TagDetector | None = None,
-                 max_buffer: int = 100_000) -> None:
+                 max_buffer: int = 100_000, bump_px: float = 3.0) -> None:
         self.camera = camera
         self.tag_id = int(tag_id)
         if isinstance(mapping, np.ndarray):
@@ -163,7 +181,16 @@ class TagTracker:
             self._map = mapping.image_to_bed
         else:
             raise TypeError("mapping must be a 3x3 homography or have image_to_bed()")
-        self.detector = detector or TagDetector(ids=[self.tag_id])
+        self._calibration = None if isinstance(mapping, np.ndarray) else mapping
+        self._refs: dict[int, tuple[float, float]] = dict(getattr(mapping, "reference_tags", {}) or {})
+        self._refs.pop(self.tag_id, None)
+        if not (math.isfinite(bump_px) and bump_px > 0):
+            raise ValueError(f"bump_px must be positive, got {bump_px!r}")
+        self.bump_px = float(bump_px)
+        self._shifts: collections.deque[float] = collections.deque(maxlen=10)
+        self.reference_shift_px = math.nan  # the latest median shift of the bed tags
+        self._size_checked = False
+        self.detector = detector or TagDetector(ids=[self.tag_id, *self._refs])
         self._lock = threading.Lock()
         self._obs: collections.deque[TagObservation] = collections.deque(maxlen=max_buffer)
         self._fault: Exception | None = None
@@ -186,7 +213,18 @@ class TagTracker:
                     self._fault = exc
                 return
             self.n_frames += 1
-            dets = [d for d in self.detector.detect(frame.image) if d.tag_id == self.tag_id]
+            if not self._size_checked and self._calibration is not None:
+                self._size_checked = True
+                try:
+                    check_image_size(self._calibration, frame.width, frame.height)
+                except CameraMoved as exc:
+                    with self._lock:
+                        self._fault = exc
+                    return
+            all_dets = self.detector.detect(frame.image)
+            if self._refs and self._bumped(all_dets):
+                return
+            dets = [d for d in all_dets if d.tag_id == self.tag_id]
             if not dets:
                 self.n_missed += 1
                 continue
@@ -196,6 +234,21 @@ class TagTracker:
                                 float(xy[1]), self.tag_id, float(c[0]), float(c[1]))
             with self._lock:
                 self._obs.append(ob)
+
+    def _bumped(self, dets: list[Any]) -> bool:
+        shifts = [math.hypot(d.center[0] - self._refs[d.tag_id][0], d.center[1] - self._refs[d.tag_id][1])
+                  for d in dets if d.tag_id in self._refs]
+        if not shifts:
+            return False
+        self._shifts.append(float(np.median(shifts)))
+        self.reference_shift_px = float(np.median(self._shifts))
+        if len(self._shifts) >= 5 and self.reference_shift_px > self.bump_px:
+            with self._lock:
+                self._fault = CameraMoved(
+                    f"the bed tags moved {self.reference_shift_px:.1f} px since calibrating (limit "
+                    f"{self.bump_px:g} px): the camera or the bed was bumped; recalibrate")
+            return True
+        return False
 
     def drain(self) -> list[TagObservation]:
         with self._lock:

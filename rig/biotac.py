@@ -179,8 +179,10 @@ class FrameDecoder:
     # a forward jump larger than this is treated as a device restart, not a gap
     MAX_GAP = 1 << 20
     # a frame at most this far behind the last one is a late (out-of-order) frame; further
-    # back is a restart of the bridge's counter
-    REORDER_WINDOW = 1024
+    # back, or back to seq 0, is a restart of the bridge (a reboot restarts seq and its clock
+    # together, so only plausibility tells the two apart: a serial link does not deliver a
+    # frame 160 ms late)
+    REORDER_WINDOW = 16
 
     def __init__(self) -> None:
         self._buf = bytearray()
@@ -242,12 +244,15 @@ class FrameDecoder:
             if delta == 0:
                 self.stats.duplicates += 1
                 return None
-            if back <= self.REORDER_WINDOW:
+            if back <= self.REORDER_WINDOW and raw != 0:
                 self.stats.out_of_order += 1  # a late frame: seq must keep increasing
                 return None
+            rebooted = back <= self.REORDER_WINDOW  # back to 0 shortly after the last start
             if raw < self._last_raw:
                 self._epoch += 1  # wrapped at 2^32, or the bridge restarted
-            if delta > self.MAX_GAP:
+            if rebooted:
+                self.restarts += 1
+            elif delta > self.MAX_GAP:
                 self.restarts += 1
                 if raw >= self._last_raw:
                     self._epoch += 1

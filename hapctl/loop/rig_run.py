@@ -285,6 +285,14 @@ def _open_camera(rig_cfg: RigConfig, calibration: Any) -> TrackedCamera:
     except (OSError, RuntimeError) as exc:
         raise DeviceOpenError(f"camera {src}: cannot open: {type(exc).__name__}: {exc}") from None
     tag = rig_cfg.tag_id if rig_cfg.tag_id is not None else int(calibration.tag_id)
+    from rig.apriltag import check_image_size
+
+    try:  # the calibration only holds for frames of the size it was made at
+        frame = cam.read(timeout_s=5.0)
+        check_image_size(calibration, frame.width, frame.height)
+    except (OSError, RuntimeError) as exc:
+        cam.close()
+        raise DeviceOpenError(f"camera {src}: {type(exc).__name__}: {exc}") from None
     try:
         tracker = TagTracker(cam, calibration, tag_id=tag)
     except (TypeError, ValueError, RuntimeError) as exc:

@@ -68,6 +68,10 @@ class GrblConfig:
     intersected with the machine's travel."""
     poll_hz: float = 10.0
     """Status report rate (`?`), Hz (GRBL's interface.md: at most 5-10 Hz on an AVR)."""
+    follow_poll_hz: float = 20.0
+    """Status report rate while a path is streamed, Hz: the queue bound counts GRBL's planner
+    blocks from the last `Bf:`, and at 10 Hz the count is stale by up to 7 short segments (the
+    loop's plans stalled on the virtual rig at 10 Hz; docs/rig.md)."""
     segment_s: float = 0.05
     """Duration of one jog segment of a followed path, s."""
     lookahead_s: float = 0.25
@@ -130,13 +134,14 @@ class GrblConfig:
             if not ok:
                 raise GrblConfigError(f"GrblConfig.{name}: {msg}")
 
-        for name in ("poll_hz", "segment_s", "lookahead_s", "banner_timeout_s", "reply_timeout_s",
+        for name in ("poll_hz", "follow_poll_hz", "segment_s", "lookahead_s", "banner_timeout_s", "reply_timeout_s",
                      "homing_timeout_s", "status_timeout_s", "stream_watchdog_s", "safe_feed_mm_min",
                      "start_tolerance_mm"):
             v = getattr(self, name)
             need(isinstance(v, int | float) and math.isfinite(v) and v > 0, name,
                  f"must be a positive number, got {v!r}")
         need(self.poll_hz <= 100, "poll_hz", "more than 100 Hz starves the controller")
+        need(self.follow_poll_hz <= 100, "follow_poll_hz", "more than 100 Hz starves the controller")
         need(self.segment_s >= 0.01, "segment_s", "GRBL needs >= 10 ms per jog block")
         need(self.lookahead_s >= self.segment_s, "lookahead_s", "must be >= segment_s")
         need(1 <= self.max_queued_blocks <= P.PLANNER_BLOCKS, "max_queued_blocks",
@@ -1483,6 +1488,8 @@ class Grbl:
             if now < next_t:
                 time.sleep(min(period, next_t - now))
                 continue
+            following = self._streamer is not None and self._streamer.is_alive()
+            period = 1.0 / (cfg.follow_poll_hz if following else cfg.poll_hz)
             next_t += period
             if next_t < now:
                 next_t = now + period

@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HAPCTL = Path(sys.executable).parent / "hapctl"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 WORKSPACE = (7.5, 7.5, 137.5, 137.5)  # the leaf scene's reachable workspace (the virtual travel)
+DRIVER_WORKSPACE = (7.55, 7.55, 137.45, 137.45)  # the driver's: 0.05 mm inside the soft limits
 
 SHORT = """
 [loop]
@@ -129,7 +130,7 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
 
     run = load(run_dir)
     assert run.complete and len(run.episodes) == 2 and not run.problems
-    assert run.scene_meta["plant"] == "rig" and run.scene_meta["workspace_mm"] == list(WORKSPACE)
+    assert run.scene_meta["plant"] == "rig" and run.scene_meta["workspace_mm"] == pytest.approx(list(DRIVER_WORKSPACE))
     assert run.config["rig"]["gantry_port"] == serve["gantry"]
     assert run.config["planner"]["end_at_rest"] is True
     for ep in run.episodes:

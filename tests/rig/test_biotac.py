@@ -164,6 +164,19 @@ def test_seq_wraps_and_restarts_keep_increasing() -> None:
     assert got[0].seq > 90_001
 
 
+@pytest.mark.parametrize("frames_before", [3, 500, 1000])
+def test_a_bridge_reboot_soon_after_start_is_a_restart_not_late_frames(frames_before: int) -> None:
+    dec = B.FrameDecoder()
+    dec.feed(b"".join(frame(k) for k in range(frames_before)))
+    got = dec.feed(b"".join(frame(k) for k in range(5)))  # rebooted: seq and clock from 0
+    assert dec.restarts == 1 and dec.stats.out_of_order == 0
+    assert [f.seq_raw for f in got] == [0, 1, 2, 3, 4]
+    assert got[0].seq > frames_before - 1 and all(b.seq == a.seq + 1 for a, b in itertools.pairwise(got))
+    # a frame a few behind is still a late frame, dropped
+    late = dec.feed(frame(2))
+    assert late == [] and dec.stats.out_of_order == 1
+
+
 # --- reader on a real pty -----------------------------------------------------------------
 
 pty = pytest.mark.pty

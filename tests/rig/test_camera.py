@@ -11,7 +11,7 @@ import pytest
 from hapctl import devices
 from rig.apriltag import TagDetector, TagTracker
 from rig.camera import Camera, CameraConfig, CameraEnded, CameraError, CameraFrozen
-from tests.rig.fakes import FakeCameraServer
+from tests.rig.fakes import FakeCameraServer, bed_to_image_homography
 
 
 def test_tcp_stream_frames_stamps_and_source_drops() -> None:
@@ -128,3 +128,64 @@ def test_bad_sources_are_named() -> None:
         Camera("tcp://127.0.0.1:1")
     with pytest.raises(CameraError, match="tcp://HOST:PORT"):
         Camera("tcp://nowhere")
+
+
+class _Cal:
+    """What TagTracker uses of a rig.calibration.Calibration."""
+
+    def __init__(self, H_img_to_bed: np.ndarray, refs: dict, size: tuple[int, int]) -> None:
+        self.H = H_img_to_bed
+        self.reference_tags = refs
+        self.image_size = size
+
+    def image_to_bed(self, p: np.ndarray) -> np.ndarray:
+        from rig.apriltag import apply_homography
+
+        return apply_homography(self.H, p)
+
+
+def _bed_tag_refs(srv: FakeCameraServer) -> dict:
+    from rig.apriltag import apply_homography
+
+    return {tid: tuple(apply_homography(srv.H, np.array([[x, y]]))[0]) for tid, x, y in srv.bed_tags}
+
+
+def test_a_bumped_camera_stops_the_tracker() -> None:
+    from rig.apriltag import CameraMoved
+
+    srv = FakeCameraServer(lambda: (40.0, 60.0))
+    cal = _Cal(np.linalg.inv(bed_to_image_homography()), _bed_tag_refs(srv), (640, 480))
+    cam = Camera(srv.url)
+    tracker = TagTracker(cam, cal, tag_id=5)
+    try:
+        time.sleep(0.6)
+        assert tracker.drain() and tracker.reference_shift_px < 1.0  # in place: no fault
+        srv.bed_tags = [(tid, x + 2.0, y - 1.0) for tid, x, y in srv.bed_tags]  # ~6 px at 2.8 px/mm
+        with pytest.raises(CameraMoved, match="bumped"):
+            for _ in range(100):
+                tracker.drain()
+                time.sleep(0.05)
+        assert tracker.reference_shift_px > 3.0
+    finally:
+        tracker.close()
+        cam.close()
+        srv.close()
+
+
+def test_frames_of_another_size_than_the_calibration_are_refused() -> None:
+    from rig.apriltag import CameraMoved, check_image_size
+
+    srv = FakeCameraServer(lambda: (40.0, 60.0))
+    cal = _Cal(np.linalg.inv(bed_to_image_homography()), {}, (1280, 720))
+    cam = Camera(srv.url)
+    tracker = TagTracker(cam, cal, tag_id=5)
+    try:
+        with pytest.raises(CameraMoved, match="640x480 frames but the calibration was made at 1280x720"):
+            for _ in range(100):
+                tracker.drain()
+                time.sleep(0.05)
+        check_image_size(_Cal(cal.H, {}, (0, 0)), 640, 480)  # no size recorded: not checked
+    finally:
+        tracker.close()
+        cam.close()
+        srv.close()
