@@ -253,6 +253,11 @@ def run_follow(
         status += g.drain_status()
         commands += g.drain_commands()
         stats = g.tracking()
+        dt = np.diff(t_s)
+        vx, vy = np.diff(x_mm) / dt, np.diff(y_mm) / dt
+        speed = np.hypot(vx, vy)
+        tm = 0.5 * (t_s[1:] + t_s[:-1])
+        accel = np.hypot(np.diff(vx), np.diff(vy)) / np.diff(tm) if t_s.size > 2 else np.zeros(1)
         result: dict[str, Any] = {
             "port": port,
             "points": int(t_s.size),
@@ -261,6 +266,12 @@ def run_follow(
             "status_reports": len(status),
             "final_position_mm": list(g.position_mm()),
             "tracking": stats.as_dict() if stats else None,
+            # executed against planned position at the same time, after one constant delay
+            "tracking_rms_mm": stats.rms_at_lag_mm if stats else None,
+            "delay_s": stats.lag_s if stats else None,
+            # what the trajectory asks of the machine (peak speed, peak acceleration of its knots)
+            "plan_vmax_mm_s": float(speed.max()),
+            "plan_amax_mm_s2": float(accel.max()),
             "limits": {"vmax_mm_s": list(g.limits.vmax_mm_s), "amax_mm_s2": list(g.limits.amax_mm_s2),
                        "workspace_mm": list(g.limits.workspace_mm)},
         }

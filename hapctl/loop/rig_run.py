@@ -231,6 +231,19 @@ def _grbl_config(rig_cfg: RigConfig) -> Any:
         raise ConfigError(f"[rig] {exc}") from None
 
 
+def _tracking_summary(history: list[Any]) -> dict[str, Any]:
+    """The executed-versus-planned error over this session's paths: RMS (weighted by reports)
+    after each path's best constant delay, and the median delay."""
+    stats = [h for h in history if h.n_reports > 0 and math.isfinite(h.rms_at_lag_mm)]
+    if not stats:
+        return {"tracking_rms_mm": None, "delay_s": None}
+    n = sum(h.n_reports for h in stats)
+    rms = math.sqrt(sum(h.n_reports * h.rms_at_lag_mm**2 for h in stats) / n)
+    lags = sorted(h.lag_s for h in stats)
+    return {"tracking_rms_mm": rms, "delay_s": lags[len(lags) // 2],
+            "tracking_rms_mm_by_path": [h.rms_at_lag_mm for h in stats]}
+
+
 def _open_gantry(rig_cfg: RigConfig) -> Any:
     from rig.grbl import Grbl, GrblConfigError
 
@@ -594,7 +607,9 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
         summary.update({"strategy": lc.strategy, "scene": rig_cfg.scene, "seed": lc.seed,
                         "budget_mm": lc.budget_mm, "run_dir": str(out),
                         "episodes_this_session": len(results), "plant": "rig",
-                        "final_state": g.state, "final_position_mm": list(g.position_mm())})
+                        "final_state": g.state, "final_position_mm": list(g.position_mm()),
+                        "plan_vmax_mm_s": limits.vmax_mm_s, "plan_amax_mm_s2": limits.amax_mm_s2,
+                        **_tracking_summary(getattr(g, "tracking_history", []))})
         store.write_summary(summary)
         return summary
     except BaseException as exc:

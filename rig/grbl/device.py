@@ -352,6 +352,7 @@ class Grbl:
         self._follow_t_end = math.nan
         self._motion_active = False
         self.last_tracking: TrackingStats | None = None
+        self.tracking_history: list[TrackingStats] = []  # every path followed to its end
         self._position_known = False  # after a power-up or reset: not until $H or confirmation
         self._keep_position_on_banner = False  # a reset the driver made from rest
         self._silenced = False  # after an unexpected reset: send nothing more
@@ -1146,6 +1147,8 @@ class Grbl:
                 self._cond.notify_all()
             if self._fault is None and self._follow_plan is not None and not math.isnan(self._follow_t0):
                 self.last_tracking = self.tracking()
+                if self.last_tracking is not None:
+                    self.tracking_history.append(self.last_tracking)
 
     def _planner_has_room(self) -> bool:
         with self._lock:
