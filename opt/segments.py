@@ -108,3 +108,65 @@ def plan_segments(
         segs.append((t_start, float(tk[i]), float(xk[i]), float(yk[i]), feed))
         t_start, x0, y0 = float(tk[i]), float(xk[i]), float(yk[i])
     return segs
+
+
+class PaceKeeper:
+    """Keeps GRBL on the plan's clock while a path is streamed.
+
+    GRBL falls behind a path streamed as jogs: it slows at junctions and on its acceleration
+    ramps, so the delay of the executed path behind the plan grows along the path (an ergodic
+    plan at full limits, 30 s: from 0.04 s to 0.17 s, several mm of error at any one delay). The
+    keeper measures the delay from status reports (the plan time whose point of the streamed
+    segment path lies nearest the reported position, searched within `window_s` of the last
+    estimate), takes the median delay over `reference_s` of the path as the reference, and from
+    then on scales the feeds of the segments still to be sent by `1 + (delay - reference) /
+    time_constant_s`, clipped to [min_factor, max_factor]: a proportional controller on the
+    delay, which GRBL then follows within its own limits. Pure numerics; `factor` is read by the
+    streamer, `report` is fed by the status reports."""
+
+    def __init__(self, segments: list[Segment], x0_mm: float, y0_mm: float, *,
+                 reference_s: tuple[float, float] = (0.3, 1.0), time_constant_s: float = 1.0,
+                 min_factor: float = 0.9, max_factor: float = 1.15, window_s: float = 0.3) -> None:
+        if not segments:
+            raise ValueError("PaceKeeper needs at least one segment")
+        if not (time_constant_s > 0 and 0 < min_factor <= 1.0 <= max_factor and window_s > 0):
+            raise ValueError("PaceKeeper: time_constant_s > 0, min_factor <= 1 <= max_factor, window_s > 0")
+        self.t = np.array([0.0, *[s[1] for s in segments]])
+        self.x = np.array([x0_mm, *[s[2] for s in segments]])
+        self.y = np.array([y0_mm, *[s[3] for s in segments]])
+        self.reference_s = reference_s
+        self.time_constant_s = time_constant_s
+        self.min_factor, self.max_factor = min_factor, max_factor
+        self.window_s = window_s
+        self.delay_s = math.nan  # the latest estimate
+        self.reference_delay_s: float | None = None
+        self.factor = 1.0
+        self._early: list[float] = []
+
+    def plan_time(self, x_mm: float, y_mm: float, guess_s: float) -> float:
+        """The plan time near guess_s whose point lies nearest (x, y)."""
+        lo = max(0.0, guess_s - self.window_s)
+        hi = min(float(self.t[-1]), guess_s + self.window_s)
+        if hi <= lo:
+            return min(max(guess_s, 0.0), float(self.t[-1]))
+        tq = np.arange(lo, hi + 1e-9, 0.001)
+        d2 = (np.interp(tq, self.t, self.x) - x_mm) ** 2 + (np.interp(tq, self.t, self.y) - y_mm) ** 2
+        return float(tq[int(np.argmin(d2))])
+
+    def report(self, t_s: float, x_mm: float, y_mm: float) -> float:
+        """A status report received t_s after the path's start; returns the new feed factor."""
+        if not (0.0 <= t_s <= float(self.t[-1])):
+            return self.factor
+        guess = t_s - (self.delay_s if math.isfinite(self.delay_s) else 0.0)
+        self.delay_s = t_s - self.plan_time(x_mm, y_mm, guess)
+        a, b = self.reference_s
+        if t_s < a:
+            return self.factor
+        if t_s < b:
+            self._early.append(self.delay_s)
+            return self.factor
+        if self.reference_delay_s is None:
+            self.reference_delay_s = float(np.median(self._early)) if self._early else self.delay_s
+        f = 1.0 + (self.delay_s - self.reference_delay_s) / self.time_constant_s
+        self.factor = float(min(self.max_factor, max(self.min_factor, f)))
+        return self.factor

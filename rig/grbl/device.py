@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from opt.segments import plan_segments
+from opt.segments import PaceKeeper, plan_segments
 from rig.grbl import protocol as P
 from rig.grbl.errors import (
     GrblAlarm,
@@ -76,8 +76,12 @@ class GrblConfig:
     """Duration of one jog segment of a followed path, s."""
     lookahead_s: float = 0.25
     """Motion sent ahead of the plan's clock, s (keeps GRBL's planner shallow)."""
-    max_queued_blocks: int = 8
-    """Never more than this many jog blocks in GRBL's planner (uses Bf when reported)."""
+    max_queued_blocks: int = 14
+    """Never more than this many jog blocks in GRBL's planner (counted from `Bf:`, which is up
+    to one poll period stale, plus the jogs answered since). The motion queued is bounded by
+    `lookahead_s` of the plan anyway; this bound binds where segments are short (curves) and
+    must leave GRBL enough queued path to plan through them (8 blocks of 15 ms slowed GRBL on
+    tight curves: 4.6 mm rms against 1.2 mm with 14 on the emulator)."""
     rx_buffer_bytes: int = P.RX_BUFFER_BYTES
     """GRBL's serial receive buffer; lines in flight never exceed rx_buffer_bytes - 1."""
     banner_timeout_s: float = 2.5
@@ -128,6 +132,15 @@ class GrblConfig:
     GRBL's junction deviation ($11) does not slow the machine at every knot."""
     min_segment_s: float = 0.015
     """Shortest jog segment of a smoothed path, s."""
+    keep_pace: bool = True
+    """Keep GRBL on the plan's clock: scale the feeds of the segments still to be sent by the
+    executed path's delay behind the plan, measured from the status reports
+    (`opt.segments.PaceKeeper`), so that the delay stays constant."""
+    pace_time_constant_s: float = 1.0
+    """How fast the pace keeper removes a change of the delay, s."""
+    pace_max_factor: float = 1.15
+    """The pace keeper never asks more than this multiple of a segment's planned feed (nor
+    more than $110/$111)."""
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, msg: str) -> None:
@@ -154,6 +167,10 @@ class GrblConfig:
         need(self.speed_tolerance >= 0, "speed_tolerance", "must be >= 0")
         need(self.max_garbage_lines >= 0, "max_garbage_lines", "must be >= 0")
         need(self.max_bad_status >= 0, "max_bad_status", "must be >= 0")
+        need(math.isfinite(self.pace_time_constant_s) and self.pace_time_constant_s > 0,
+             "pace_time_constant_s", f"must be a positive number, got {self.pace_time_constant_s!r}")
+        need(math.isfinite(self.pace_max_factor) and 1.0 <= self.pace_max_factor <= 2.0,
+             "pace_max_factor", f"must be 1..2, got {self.pace_max_factor!r}")
         for name in ("bad_status_window_s", "lost_ok_s"):
             v = getattr(self, name)
             need(math.isfinite(v) and v > 0, name, f"must be a positive number, got {v!r}")
@@ -364,6 +381,7 @@ class Grbl:
         self._path_first_ok_line_no: int | None = None  # during follow(): the first motion ok
         self._path_all_sent = False
         self._last_acked_due = -math.inf  # host time the latest accepted jog was due to end
+        self._pace: PaceKeeper | None = None
 
     # ------------------------------------------------------------------ opening / closing
 
@@ -734,6 +752,11 @@ class Grbl:
                 raise PathError("the machine is still moving: wait() before following a path")
         t, x, y = self._check_path(t_s, x_mm, y_mm)
         segs = self._segments(t, x, y)
+        pace = None
+        if self.config.keep_pace and segs:
+            pace = PaceKeeper(segs, float(x[0]), float(y[0]),
+                              time_constant_s=self.config.pace_time_constant_s,
+                              max_factor=self.config.pace_max_factor)
         self._stream_cancel.clear()
         with self._lock:
             self._follow_plan = (t - t[0], x, y)
@@ -742,6 +765,7 @@ class Grbl:
             self._follow_t_end = math.nan
             self._motion_active = True
             self.last_tracking = None
+            self._pace = pace
         self._streamer = threading.Thread(
             target=self._stream_loop, args=(segs,), name="grbl-streamer", daemon=True
         )
@@ -756,10 +780,18 @@ class Grbl:
                 junction_deviation_mm=self.settings.junction_deviation_mm,
                 workspace_mm=self.limits.workspace_mm,
             )
-            vmax = min(self.limits.vmax_mm_s) * 60.0 * (1.0 + cfg.speed_tolerance)
-            if segs and max(f for *_, f in segs) <= vmax:
+            # GRBL's max rate is per axis ($110/$111): a diagonal may run faster along the path
+            tol = 1.0 + cfg.speed_tolerance
+            vx_max, vy_max = (v * tol for v in self.limits.vmax_mm_s)
+            px, py, ok = float(x[0]), float(y[0]), bool(segs)
+            for ts, te, sx, sy, _feed in segs:
+                if abs(sx - px) > vx_max * (te - ts) or abs(sy - py) > vy_max * (te - ts):
+                    ok = False
+                    break
+                px, py = sx, sy
+            if ok:
                 return segs
-            log.info("smoothed path would exceed the max rate: streaming the plain path")
+            log.info("smoothed path would exceed $110/$111: streaming the plain path")
         return plan_segments(t, x, y, cfg.segment_s)
 
     def stop(self) -> None:
@@ -1095,6 +1127,7 @@ class Grbl:
 
     def _stream_loop(self, segs: list[tuple[float, float, float, float, float]]) -> None:
         cfg = self.config
+        feed_max = min(self.limits.vmax_mm_s) * 60.0
         try:
             t0 = self._clock()
             with self._lock:
@@ -1102,8 +1135,7 @@ class Grbl:
                 self._path_first_ok_line_no = None
                 self._path_all_sent = False
                 self._last_acked_due = -math.inf
-            for (ts, te, x, y, feed) in segs:
-                line = P.jog_line(x, y, feed)
+            for (ts, te, x, y, feed_plan) in segs:
                 while True:
                     if self._stream_cancel.is_set() or self._fault is not None:
                         return
@@ -1117,6 +1149,9 @@ class Grbl:
                             "(planner full or host too slow)"))
                         return
                     time.sleep(min(0.005, max(0.0, ts - cfg.lookahead_s - (now - t0))) or 0.002)
+                pace = self._pace
+                feed = feed_plan if pace is None else min(feed_plan * pace.factor, max(feed_plan, feed_max))
+                line = P.jog_line(x, y, feed)
                 now = self._clock()
                 if (now - t0) - ts > cfg.stream_watchdog_s:
                     self._set_fault(GrblWatchdog(
@@ -1420,6 +1455,8 @@ class Grbl:
         self._status_buf.append(rec)
         if self._motion_active or (self._streamer is not None and self._streamer.is_alive()):
             self._follow_status.append(rec)
+            if self._pace is not None and not math.isnan(self._follow_t0):
+                self._pace.report(t - self._follow_t0, rec.x_mm, rec.y_mm)
         if self._first_status_pending:
             self._first_status_pending = False
             self._alarm_expected = st.state == "Alarm"

@@ -542,3 +542,23 @@ def test_smoothed_segments_keep_grbl_junctions_above_the_planned_speed() -> None
     assert all(0.015 - 1e-9 <= s[1] - s[0] <= 0.05 + 1e-9 for s in smooth[:-1])
     feeds = np.array([s[4] for s in smooth]) / 60
     assert np.allclose(feeds, v, rtol=0.01)
+
+
+def test_pace_keeper_speeds_up_as_the_delay_grows_and_holds_a_constant_delay() -> None:
+    from opt.segments import PaceKeeper
+
+    t = np.linspace(0.0, 4.0, 401)
+    x, y = 10.0 + 20.0 * t, 10.0 + 5.0 * np.sin(t)  # 20 mm/s along x
+    segs = plan_segments(t, x, y, 0.05)
+    pk = PaceKeeper(segs, float(x[0]), float(y[0]), time_constant_s=1.0)
+    # the machine 0.05 s behind for the reference window, then 0.15 s behind
+    for ts in np.arange(0.05, 1.0, 0.05):
+        pk.report(ts, float(np.interp(ts - 0.05, t, x)), float(np.interp(ts - 0.05, t, y)))
+    assert pk.factor == 1.0 and pk.reference_delay_s is None  # still measuring the reference
+    f = pk.report(1.5, float(np.interp(1.35, t, x)), float(np.interp(1.35, t, y)))
+    assert pk.reference_delay_s == pytest.approx(0.05, abs=0.002)
+    assert pk.delay_s == pytest.approx(0.15, abs=0.002) and f == pytest.approx(1.10, abs=0.003)
+    f = pk.report(2.0, float(np.interp(2.0 - 0.05, t, x)), float(np.interp(1.95, t, y)))
+    assert f == pytest.approx(1.0, abs=0.003)  # back on the reference delay
+    f = pk.report(2.5, float(np.interp(2.5 - 0.6, t, x)), float(np.interp(1.9, t, y)))
+    assert f == 1.15  # clipped (and the search window keeps the estimate near the last one)

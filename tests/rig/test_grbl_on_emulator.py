@@ -333,3 +333,36 @@ def test_the_workspace_edge_never_gives_error_15() -> None:
     finally:
         g.close()
         emu.stop()
+
+
+# --- on the plan's clock ----------------------------------------------------------------------
+
+
+def _lissajous(duration_s: float = 12.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A curvy path near the limits: up to ~92 mm/s and ~350 mm/s^2 per axis, from and to rest."""
+    t = np.linspace(0.0, duration_s, int(duration_s * 10) + 1)
+    def up(u: np.ndarray) -> np.ndarray:  # 0 -> 1 over 3 s, smoothly
+        return 0.5 - 0.5 * np.cos(np.pi * np.clip(u / 3.0, 0.0, 1.0))
+
+    ramp = up(t) * up(duration_s - t)
+    return t, 72.5 + 28.0 * ramp * np.sin(3.3 * t), 72.5 + 22.0 * ramp * np.sin(4.0 * t)
+
+
+@pytest.mark.slow
+def test_the_pace_keeper_holds_the_delay_constant_near_full_limits() -> None:
+    rms = {}
+    for keep in (False, True):
+        emu = EmulatedGrbl(settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0}, start_mm=(72.5, 72.5))
+        g = open_driver(emu, keep_pace=keep)
+        try:
+            g.move_to(72.5, 72.5, 6000)
+            g.wait(10)
+            g.follow(*_lissajous())
+            g.wait(30)
+            tr = g.last_tracking
+            assert tr is not None and tr.n_reports > 150
+            rms[keep] = tr.rms_at_lag_mm
+        finally:
+            g.close()
+            emu.stop()
+    assert rms[True] <= 1.5 and rms[True] < 0.7 * rms[False], rms  # measured 1.2 against 2.8 mm
