@@ -160,7 +160,7 @@ def default_settings(travel_mm: tuple[float, float] = (145.0, 145.0)) -> dict[in
 
 # The project's X-Carve as docs/rig.md sets it up (homing and soft limits on, buffer state in
 # status reports, 120 mm/s): the settings the virtual rig and many tests override the stock ones with.
-PROJECT_SETTINGS: dict[int, float] = {10: 3, 11: 0.010, 20: 1, 22: 1, 110: 7200.0, 111: 7200.0}
+PROJECT_SETTINGS: dict[int, float] = {10: 3, 20: 1, 22: 1, 110: 7200.0, 111: 7200.0}  # $11: stock 0.020
 
 
 class GrblConfigError(ValueError):

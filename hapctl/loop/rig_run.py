@@ -87,13 +87,11 @@ class RigConfig:
     """No BioTac frame for this long is a fault (s)."""
     camera_stale_s: float = 1.0
     """No camera frame for this long is a fault (s)."""
-    plan_speed_fraction: float = 0.75
+    plan_speed_fraction: float = 1.0
     """Plans use this share of the machine's speed limit ($110/$111)."""
-    plan_accel_fraction: float = 0.4
-    """Plans use this share of the machine's acceleration limit ($120/$121). GRBL follows a
-    path streamed as short jogs only below its limits: it keeps at most 8 blocks queued and
-    always plans to stop at the end of the queue, and slows at every junction ($11). A plan at
-    the full limits falls behind until the driver's stream watchdog stops it (docs/deploy.md)."""
+    plan_accel_fraction: float = 1.0
+    """Plans use this share of the machine's acceleration limit ($120/$121). The driver keeps
+    GRBL on the plan's clock at the full limits (docs/deploy.md); a lower share leaves margin."""
     scene: str = "rig"
     """A name for what lies on the bed (recorded in the run and its report)."""
     require_soft_limits: bool = True

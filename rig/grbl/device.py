@@ -76,12 +76,14 @@ class GrblConfig:
     """Duration of one jog segment of a followed path, s."""
     lookahead_s: float = 0.25
     """Motion sent ahead of the plan's clock, s (keeps GRBL's planner shallow)."""
-    max_queued_blocks: int = 14
+    max_queued_blocks: int = P.PLANNER_BLOCKS
     """Never more than this many jog blocks in GRBL's planner (counted from `Bf:`, which is up
-    to one poll period stale, plus the jogs answered since). The motion queued is bounded by
-    `lookahead_s` of the plan anyway; this bound binds where segments are short (curves) and
-    must leave GRBL enough queued path to plan through them (8 blocks of 15 ms slowed GRBL on
-    tight curves: 4.6 mm rms against 1.2 mm with 14 on the emulator)."""
+    to one poll period stale, plus the jogs answered since); at GRBL's own 15 no bound of the
+    driver's: GRBL's planner fills and the next lines wait in its receive buffer (character
+    counting). The motion queued is bounded by `lookahead_s` of the plan in any case. A bound
+    binds where segments are short (curves), where GRBL needs queued path to plan through them:
+    8 blocks of 15 ms slowed it on tight curves (4.6 mm rms against 1.2 mm with 14 on the
+    emulator), and the stale count of 20 Hz reports costs up to 5 blocks of 10 ms."""
     rx_buffer_bytes: int = P.RX_BUFFER_BYTES
     """GRBL's serial receive buffer; lines in flight never exceed rx_buffer_bytes - 1."""
     banner_timeout_s: float = 2.5
@@ -130,8 +132,10 @@ class GrblConfig:
     smooth_paths: bool = True
     """Join a path's knots by a cubic spline and shorten segments where the path turns, so that
     GRBL's junction deviation ($11) does not slow the machine at every knot."""
-    min_segment_s: float = 0.015
-    """Shortest jog segment of a smoothed path, s."""
+    min_segment_s: float = 0.010
+    """Shortest jog segment of a smoothed path, s. With $11 = delta, GRBL corners without slowing
+    at up to sqrt(8 a delta) / min_segment_s of normal acceleration: 630 mm/s^2 at 10 ms,
+    $11=0.010 and 500 mm/s^2 (420 at 15 ms, below the plans' 500)."""
     keep_pace: bool = True
     """Keep GRBL on the plan's clock: scale the feeds of the segments still to be sent by the
     executed path's delay behind the plan, measured from the status reports
@@ -1187,6 +1191,8 @@ class Grbl:
 
     def _planner_has_room(self) -> bool:
         with self._lock:
+            if self.config.max_queued_blocks >= self._planner_blocks:
+                return True  # no bound of our own: GRBL's planner fills, lines wait in its buffer
             unacked = sum(1 for p in self._pending if p.kind == "motion")
             if self._last_status_planner_free is None:
                 return unacked < self.config.max_queued_blocks

@@ -4,6 +4,8 @@ its bad input without any device."""
 
 from __future__ import annotations
 
+import math
+
 import json
 import os
 import signal
@@ -151,16 +153,28 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
         raw = run.raw(ep.index, ["/gantry/status", "/biotac/frame"])
         status = raw["/gantry/status"]
         assert info.counts["/biotac/frame"] >= 0.9 * 100 * m["duration_s"]
-        # aligned positions agree with the gantry's own reports at the sample times
+        # aligned positions agree with the gantry's own reports at the sample times; the
+        # readings carried over from the last episode's end (the machine still decelerating
+        # there at full limits) need that episode's reports too
+        st_t, st_x, st_y = status["t_host_s"], status["x_mm"], status["y_mm"]
+        if ep.index > 0:
+            prev = run.raw(ep.index - 1, ["/gantry/status"])["/gantry/status"]
+            st_t = np.concatenate([prev["t_host_s"], st_t])
+            st_x = np.concatenate([prev["x_mm"], st_x])
+            st_y = np.concatenate([prev["y_mm"], st_y])
         t = smp["t_host_s"][smp["usable"]]
-        sx = np.interp(t, status["t_host_s"], status["x_mm"])
-        sy = np.interp(t, status["t_host_s"], status["y_mm"])
+        sx = np.interp(t, st_t, st_x)
+        sy = np.interp(t, st_t, st_y)
         d = np.hypot(c[:, 0] - sx, c[:, 1] - sy)
         assert np.median(d) < 3.0 and np.percentile(d, 95) < 8.0, (np.median(d), np.percentile(d, 95))
     # the first plan was not cut by the budget: it ends at rest (the driver starts paths from rest)
     p0 = run.episodes[0].plan
     assert np.hypot(p0["vx_mm_s"][-1], p0["vy_mm_s"][-1]) < 1e-6
-    print(f"rig run: {wall:.1f} s wall, duty cycle {s['duty_cycle']:.3f}, paths {s['path_mm_by_episode']}")
+    # planned at the machine's full limits, and GRBL kept on the plan's clock
+    assert s["plan_vmax_mm_s"] == pytest.approx(120.0) and s["plan_amax_mm_s2"] == pytest.approx(500.0)
+    assert s["tracking_rms_mm"] is not None and math.isfinite(s["tracking_rms_mm"]), s
+    print(f"rig run: {wall:.1f} s wall, duty cycle {s['duty_cycle']:.3f}, paths {s['path_mm_by_episode']}, "
+          f"tracking {s['tracking_rms_mm']:.2f} mm at {s['delay_s']:.3f} s")
 
 
 @pytest.mark.slow

@@ -115,7 +115,7 @@ def test_settings_listing(host: Host) -> None:
     assert settings["$120"] == settings["$121"] == "500.000"
     assert settings["$130"] == settings["$131"] == "145.000"
     assert settings["$20"] == "1" and settings["$22"] == "1"
-    assert settings["$11"] == "0.010"
+    assert settings["$11"] == "0.020"  # the stock X-Carve junction deviation
 
 
 def test_setting_writes_and_their_errors(host: Host) -> None:
