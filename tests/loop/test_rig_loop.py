@@ -4,9 +4,8 @@ its bad input without any device."""
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 import os
 import signal
 import socket
