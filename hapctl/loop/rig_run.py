@@ -94,6 +94,9 @@ class RigConfig:
     GRBL on the plan's clock at the full limits (docs/deploy.md); a lower share leaves margin."""
     scene: str = "rig"
     """A name for what lies on the bed (recorded in the run and its report)."""
+    gantry_process: bool = True
+    """Run the GRBL driver in its own process (rig.grbl.process), where the training cannot
+    starve its threads; False: threads in this process."""
     require_soft_limits: bool = True
     """Refuse a machine with soft limits off ($20=0); `hapctl rig run --allow-no-soft-limits`
     clears it."""
@@ -244,10 +247,12 @@ def _tracking_summary(history: list[Any]) -> dict[str, Any]:
 
 def _open_gantry(rig_cfg: RigConfig) -> Any:
     from rig.grbl import Grbl, GrblConfigError
+    from rig.grbl.process import GrblProcess
 
     port = rig_cfg.gantry_port
+    opener: Any = GrblProcess.open if rig_cfg.gantry_process else Grbl.open
     try:
-        g = Grbl.open(port, _grbl_config(rig_cfg), baudrate=rig_cfg.gantry_baudrate)
+        g = opener(port, _grbl_config(rig_cfg), baudrate=rig_cfg.gantry_baudrate)
     except GrblConfigError as exc:  # e.g. the workspace override outside the travel
         raise DeviceOpenError(f"gantry at {port}: {exc} (see [rig] workspace_mm, envelope_mm)") from None
     except (OSError, RuntimeError) as exc:  # TransportError, GrblFault

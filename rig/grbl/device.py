@@ -1239,6 +1239,11 @@ class Grbl:
         buffered: a soft reset flushes it (from rest, the position survives). Never a feed hold:
         it would leave GRBL suspended (jogging.md). Gives up after timeout_s (logged)."""
         deadline = self._clock() + timeout_s
+        fault = self._fault
+        if isinstance(fault, GrblAlarm) and fault.code in (1, 2):
+            # a hard or soft limit: GRBL has halted and answers nothing but a reset
+            self._write_quiet(P.JOG_CANCEL)
+            return "Alarm"
         while self._clock() < deadline:
             if self._closing or self._silenced or isinstance(self._fault, GrblDisconnected):
                 return "unknown"

@@ -171,7 +171,9 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
     assert np.hypot(p0["vx_mm_s"][-1], p0["vy_mm_s"][-1]) < 1e-6
     # planned at the machine's full limits, and GRBL kept on the plan's clock
     assert s["plan_vmax_mm_s"] == pytest.approx(120.0) and s["plan_amax_mm_s2"] == pytest.approx(500.0)
-    assert s["tracking_rms_mm"] is not None and math.isfinite(s["tracking_rms_mm"]), s
+    # executed against planned at one constant delay; the GRBL driver runs in its own process
+    # (measured 0.63-0.65 mm; in this process, where training starves its threads, 0.6-3.5 mm)
+    assert s["tracking_rms_mm"] is not None and s["tracking_rms_mm"] < 1.5, s
     print(f"rig run: {wall:.1f} s wall, duty cycle {s['duty_cycle']:.3f}, paths {s['path_mm_by_episode']}, "
           f"tracking {s['tracking_rms_mm']:.2f} mm at {s['delay_s']:.3f} s")
 

@@ -562,3 +562,34 @@ def test_pace_keeper_speeds_up_as_the_delay_grows_and_holds_a_constant_delay() -
     assert f == pytest.approx(1.0, abs=0.003)  # back on the reference delay
     f = pk.report(2.5, float(np.interp(2.5 - 0.6, t, x)), float(np.interp(1.9, t, y)))
     assert f == 1.15  # clipped (and the search window keeps the estimate near the last one)
+
+
+def test_the_driver_in_its_own_process_forwards_calls_errors_faults_and_logs(caplog) -> None:
+    import logging
+
+    from rig.grbl.process import GrblProcess
+
+    fake = FakeGrbl(alarm_at_start=True)
+    try:
+        with caplog.at_level(logging.INFO, logger="rig.grbl.device"):
+            g = GrblProcess.open(fake.port, GrblConfig())
+            try:
+                assert g.state == "Alarm" and not g.position_known
+                assert g.limits.vmax_mm_s == (120.0, 120.0)
+                with pytest.raises(GrblAlarm, match=r"\$H") as info:  # raised in the child
+                    g.move_to(20.0, 20.0)
+                assert info.value.code is None and "Alarm" in info.value.meaning
+                g.home()
+                g.move_to(20.0, 20.0, 6000)
+                g.wait(5)
+                assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
+                assert g.drain_status() and g.fault is None
+                fake.alarm_on_jog = fake.n_jogs + 1
+                g.move_to(30.0, 30.0, 6000)
+                assert wait_for(lambda: g.fault is not None)
+                assert isinstance(g.fault, GrblAlarm) and g.fault.code == 1  # a fault as a value
+            finally:
+                g.close()
+        assert "ALARM:1" in caplog.text  # the child's log lines reach the parent's logging
+    finally:
+        fake.close()
