@@ -5,7 +5,6 @@ its bad input without any device."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import socket
