@@ -70,7 +70,9 @@ class RigConfig:
     gantry_baudrate: int = 115200
     biotac_baudrate: int = 1_000_000
     on_alarm: OnAlarm = "refuse"
-    """A machine in the Alarm state at start: refuse, unlock ($X) or home ($H) it."""
+    """The port open resets GRBL and loses its position (Alarm with homing enabled): refuse,
+    home ($H, needs $22=1) or, on a machine without homing, unlock ($X if in Alarm, then accept
+    the reported position)."""
     safe_feed_mm_min: float = 1500.0
     """Feed of the move into the workspace when the machine starts outside it (mm/min)."""
     host_watchdog_s: float | None = 5.0
@@ -85,15 +87,19 @@ class RigConfig:
     """No BioTac frame for this long is a fault (s)."""
     camera_stale_s: float = 1.0
     """No camera frame for this long is a fault (s)."""
-    plan_speed_fraction: float = 0.75
+    plan_speed_fraction: float = 1.0
     """Plans use this share of the machine's speed limit ($110/$111)."""
-    plan_accel_fraction: float = 0.4
-    """Plans use this share of the machine's acceleration limit ($120/$121). GRBL follows a
-    path streamed as short jogs only below its limits: it keeps at most 8 blocks queued and
-    always plans to stop at the end of the queue, and slows at every junction ($11). A plan at
-    the full limits falls behind until the driver's stream watchdog stops it (docs/deploy.md)."""
+    plan_accel_fraction: float = 1.0
+    """Plans use this share of the machine's acceleration limit ($120/$121). The driver keeps
+    GRBL on the plan's clock at the full limits (docs/deploy.md); a lower share leaves margin."""
     scene: str = "rig"
     """A name for what lies on the bed (recorded in the run and its report)."""
+    gantry_process: bool = True
+    """Run the GRBL driver in its own process (rig.grbl.process), where the training cannot
+    starve its threads; False: threads in this process."""
+    require_soft_limits: bool = True
+    """Refuse a machine with soft limits off ($20=0); `hapctl rig run --allow-no-soft-limits`
+    clears it."""
 
     def __post_init__(self) -> None:
         for name in ("gantry_port", "biotac_port", "calibration"):
@@ -226,26 +232,44 @@ def _grbl_config(rig_cfg: RigConfig) -> Any:
         raise ConfigError(f"[rig] {exc}") from None
 
 
+def _tracking_summary(history: list[Any]) -> dict[str, Any]:
+    """The executed-versus-planned error over this session's paths: RMS (weighted by reports)
+    after each path's best constant delay, and the median delay."""
+    stats = [h for h in history if h.n_reports > 0 and math.isfinite(h.rms_at_lag_mm)]
+    if not stats:
+        return {"tracking_rms_mm": None, "delay_s": None}
+    n = sum(h.n_reports for h in stats)
+    rms = math.sqrt(sum(h.n_reports * h.rms_at_lag_mm**2 for h in stats) / n)
+    lags = sorted(h.lag_s for h in stats)
+    return {"tracking_rms_mm": rms, "delay_s": lags[len(lags) // 2],
+            "tracking_rms_mm_by_path": [h.rms_at_lag_mm for h in stats]}
+
+
 def _open_gantry(rig_cfg: RigConfig) -> Any:
     from rig.grbl import Grbl, GrblConfigError
+    from rig.grbl.process import GrblProcess
 
     port = rig_cfg.gantry_port
+    opener: Any = GrblProcess.open if rig_cfg.gantry_process else Grbl.open
     try:
-        g = Grbl.open(port, _grbl_config(rig_cfg), baudrate=rig_cfg.gantry_baudrate)
+        g = opener(port, _grbl_config(rig_cfg), baudrate=rig_cfg.gantry_baudrate)
     except GrblConfigError as exc:  # e.g. the workspace override outside the travel
         raise DeviceOpenError(f"gantry at {port}: {exc} (see [rig] workspace_mm, envelope_mm)") from None
     except (OSError, RuntimeError) as exc:  # TransportError, GrblFault
         raise DeviceOpenError(f"gantry at {port}: cannot connect: {type(exc).__name__}: {exc}") from None
     try:
-        if g.state == "Alarm":
-            if rig_cfg.on_alarm == "refuse":
-                raise DeviceOpenError(
-                    f"gantry at {port}: the machine is in the Alarm state: home it ($H), or set "
-                    "[rig] on_alarm = \"home\" or \"unlock\"")
-            if rig_cfg.on_alarm == "home":
-                g.home()
-            else:
-                g.unlock()
+        if rig_cfg.require_soft_limits and g.settings is not None and not g.settings.soft_limits:
+            raise DeviceOpenError(
+                f"gantry at {port}: soft limits are off ($20=0): set $20=1 (needs homing, $22=1) "
+                "or run with --allow-no-soft-limits")
+        if not g.position_known and rig_cfg.on_alarm == "refuse":
+            raise DeviceOpenError(
+                f"gantry at {port}: the port open reset the machine and its position is unknown"
+                f"{' (Alarm)' if g.state == 'Alarm' else ''}: set [rig] on_alarm = \"home\" ($H; "
+                "needs $22=1) or, without homing, \"unlock\" (accept the reported position)")
+        from rig.session import ready_position
+
+        ready_position(g, home=rig_cfg.on_alarm == "home", unlock=rig_cfg.on_alarm == "unlock")
     except DeviceOpenError:
         g.close()
         raise
@@ -277,6 +301,14 @@ def _open_camera(rig_cfg: RigConfig, calibration: Any) -> TrackedCamera:
     except (OSError, RuntimeError) as exc:
         raise DeviceOpenError(f"camera {src}: cannot open: {type(exc).__name__}: {exc}") from None
     tag = rig_cfg.tag_id if rig_cfg.tag_id is not None else int(calibration.tag_id)
+    from rig.apriltag import check_image_size
+
+    try:  # the calibration only holds for frames of the size it was made at
+        frame = cam.read(timeout_s=5.0)
+        check_image_size(calibration, frame.width, frame.height)
+    except (OSError, RuntimeError) as exc:
+        cam.close()
+        raise DeviceOpenError(f"camera {src}: {type(exc).__name__}: {exc}") from None
     try:
         tracker = TagTracker(cam, calibration, tag_id=tag)
     except (TypeError, ValueError, RuntimeError) as exc:
@@ -579,7 +611,9 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
         summary.update({"strategy": lc.strategy, "scene": rig_cfg.scene, "seed": lc.seed,
                         "budget_mm": lc.budget_mm, "run_dir": str(out),
                         "episodes_this_session": len(results), "plant": "rig",
-                        "final_state": g.state, "final_position_mm": list(g.position_mm())})
+                        "final_state": g.state, "final_position_mm": list(g.position_mm()),
+                        "plan_vmax_mm_s": limits.vmax_mm_s, "plan_amax_mm_s2": limits.amax_mm_s2,
+                        **_tracking_summary(getattr(g, "tracking_history", []))})
         store.write_summary(summary)
         return summary
     except BaseException as exc:

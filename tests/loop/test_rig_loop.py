@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 HAPCTL = Path(sys.executable).parent / "hapctl"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 WORKSPACE = (7.5, 7.5, 137.5, 137.5)  # the leaf scene's reachable workspace (the virtual travel)
+DRIVER_WORKSPACE = (7.55, 7.55, 137.45, 137.45)  # the driver's: 0.05 mm inside the soft limits
 
 SHORT = """
 [loop]
@@ -56,7 +57,7 @@ biotac_port = "{ends['biotac']}"
 camera = "{ends['camera']}"
 calibration = "{calibration}"
 scene = "leaf (virtual rig)"
-on_alarm = "unlock"  # a port open resets the board (DTR): the virtual machine keeps its position
+on_alarm = "home"  # a port open resets the board (DTR) and GRBL's position with it: $H
 # this machine's 2 cores run the simulated rig, the loop, its planner process and other jobs:
 # host stalls of a few tenths of a second happen, which the defaults (0.5 s) treat as faults
 stream_watchdog_s = 1.5
@@ -92,7 +93,7 @@ def calibrated(serve, tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("rig")
     out = subprocess.run([str(HAPCTL), "rig", "calibrate", "--gantry", serve["gantry"], "--camera",
                           serve["camera"], "--grid", "3x3", "--frames", "3", "--settle-s", "0.2",
-                          "--unlock", "--out", str(d / "cal.toml"), "--json"],
+                          "--home", "--out", str(d / "cal.toml"), "--json"],
                          capture_output=True, text=True, env=ENV, timeout=120)
     assert out.returncode == 0, out.stderr
     assert last_json(out.stdout)["rms_mm"] < 0.5
@@ -129,7 +130,7 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
 
     run = load(run_dir)
     assert run.complete and len(run.episodes) == 2 and not run.problems
-    assert run.scene_meta["plant"] == "rig" and run.scene_meta["workspace_mm"] == list(WORKSPACE)
+    assert run.scene_meta["plant"] == "rig" and run.scene_meta["workspace_mm"] == pytest.approx(list(DRIVER_WORKSPACE))
     assert run.config["rig"]["gantry_port"] == serve["gantry"]
     assert run.config["planner"]["end_at_rest"] is True
     for ep in run.episodes:
@@ -150,16 +151,30 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
         raw = run.raw(ep.index, ["/gantry/status", "/biotac/frame"])
         status = raw["/gantry/status"]
         assert info.counts["/biotac/frame"] >= 0.9 * 100 * m["duration_s"]
-        # aligned positions agree with the gantry's own reports at the sample times
+        # aligned positions agree with the gantry's own reports at the sample times; the
+        # readings carried over from the last episode's end (the machine still decelerating
+        # there at full limits) need that episode's reports too
+        st_t, st_x, st_y = status["t_host_s"], status["x_mm"], status["y_mm"]
+        if ep.index > 0:
+            prev = run.raw(ep.index - 1, ["/gantry/status"])["/gantry/status"]
+            st_t = np.concatenate([prev["t_host_s"], st_t])
+            st_x = np.concatenate([prev["x_mm"], st_x])
+            st_y = np.concatenate([prev["y_mm"], st_y])
         t = smp["t_host_s"][smp["usable"]]
-        sx = np.interp(t, status["t_host_s"], status["x_mm"])
-        sy = np.interp(t, status["t_host_s"], status["y_mm"])
+        sx = np.interp(t, st_t, st_x)
+        sy = np.interp(t, st_t, st_y)
         d = np.hypot(c[:, 0] - sx, c[:, 1] - sy)
         assert np.median(d) < 3.0 and np.percentile(d, 95) < 8.0, (np.median(d), np.percentile(d, 95))
     # the first plan was not cut by the budget: it ends at rest (the driver starts paths from rest)
     p0 = run.episodes[0].plan
     assert np.hypot(p0["vx_mm_s"][-1], p0["vy_mm_s"][-1]) < 1e-6
-    print(f"rig run: {wall:.1f} s wall, duty cycle {s['duty_cycle']:.3f}, paths {s['path_mm_by_episode']}")
+    # planned at the machine's full limits, and GRBL kept on the plan's clock
+    assert s["plan_vmax_mm_s"] == pytest.approx(120.0) and s["plan_amax_mm_s2"] == pytest.approx(500.0)
+    # executed against planned at one constant delay; the GRBL driver runs in its own process
+    # (measured 0.63-0.65 mm; in this process, where training starves its threads, 0.6-3.5 mm)
+    assert s["tracking_rms_mm"] is not None and s["tracking_rms_mm"] < 1.5, s
+    print(f"rig run: {wall:.1f} s wall, duty cycle {s['duty_cycle']:.3f}, paths {s['path_mm_by_episode']}, "
+          f"tracking {s['tracking_rms_mm']:.2f} mm at {s['delay_s']:.3f} s")
 
 
 @pytest.mark.slow

@@ -21,6 +21,7 @@ from rig.grbl import (
     GrblDisconnected,
     GrblError,
     GrblFirmwareError,
+    GrblPositionUnknown,
     GrblProtocolError,
     GrblTimeout,
     GrblWatchdog,
@@ -44,9 +45,12 @@ def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
     return pred()
 
 
-def connect(fake: FakeGrbl, **cfg) -> Grbl:
+def connect(fake: FakeGrbl, *, home: bool = True, **cfg) -> Grbl:
+    """Connect and home (a port open resets GRBL's position: the driver moves only after $H)."""
     g = Grbl(SerialTransport(fake.port), GrblConfig(**cfg), port_name=fake.port)
     g.connect()
+    if home:
+        g.home()
     return g
 
 
@@ -66,7 +70,7 @@ def path(duration_s: float = 1.5, start=(10.0, 10.0), n: int = 151) -> tuple[np.
 
 
 def assert_stopped(fake: FakeGrbl) -> None:
-    assert wait_for(fake.saw_cancel_then_hold), f"no jog cancel then hold: {fake.realtime_bytes()!r}"
+    assert wait_for(fake.saw_cancel_without_hold), f"no jog cancel, or a hold: {fake.realtime_bytes()!r}"
     assert wait_for(fake.stopped), f"machine still moving: {fake.state}, {len(fake.blocks)} blocks"
 
 
@@ -136,7 +140,8 @@ def test_connect_reads_settings_limits_and_passes_the_gantry_checker(rig) -> Non
     _, g = rig
     assert g.limits.vmax_mm_s == (120.0, 120.0)  # $110 = 7200 mm/min
     assert g.limits.amax_mm_s2 == (500.0, 500.0)
-    assert g.limits.workspace_mm == (0.0, 0.0, 145.0, 145.0)  # the token inside 200 mm of travel
+    # the token inside 200 mm of travel, 0.05 mm off the soft-limit edge (float32 in GRBL)
+    assert g.limits.workspace_mm == (0.05, 0.05, 145.0, 145.0)
     assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
     assert g.position_mm() == (10.0, 10.0)
     assert g.build_options is not None and "Z" in g.build_options.codes
@@ -187,7 +192,7 @@ def test_soft_limit_box_inferred_when_the_build_options_do_not_say() -> None:
     try:
         assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
         assert "inferred" in g.envelope_source
-        assert g.limits.workspace_mm == (0.0, 0.0, 145.0, 145.0)
+        assert g.limits.workspace_mm == (0.05, 0.05, 145.0, 145.0)
     finally:
         g.close()
         fake.close()
@@ -227,7 +232,7 @@ def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
     assert len(status) >= 1.5 * cfg.poll_hz * 0.7
     devices.check_gantry(g)
     stats = g.tracking()
-    assert stats is not None and stats.n_reports >= 20
+    assert stats is not None and stats.n_reports >= 1.5 * cfg.poll_hz * 0.7
     assert stats.rms_at_lag_mm < 0.5  # the fake follows jogs exactly; lag from the lookahead
     assert g.position_mm() == pytest.approx((x[-1], y[-1]), abs=0.01)
 
@@ -296,7 +301,7 @@ def test_stop_during_follow(rig) -> None:
 
 def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
     fake = FakeGrbl(alarm_at_start=True)
-    g = connect(fake)
+    g = connect(fake, home=False)
     try:
         assert g.alarm_on_connect and g.state == "Alarm"
         with pytest.raises(GrblAlarm, match=r"\$H"):
@@ -304,9 +309,17 @@ def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
         assert fake.jog_lines() == []
         g.unlock()
         assert wait_for(lambda: g.state == "Idle")
+        # unlocked, but with homing enabled the position after the reset means nothing
+        with pytest.raises(GrblPositionUnknown, match=r"home it"):
+            g.move_to(20.0, 20.0)
+        with pytest.raises(GrblConfigError, match=r"\$22=1"):
+            g.confirm_position()
+        assert fake.jog_lines() == []
+        g.home()
         g.move_to(20.0, 20.0, 6000)
         g.wait(5)
         assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
+        fake.home_to_origin = True
         g.home()
         assert wait_for(lambda: g.position_mm() == (0.0, 0.0))
     finally:
@@ -368,9 +381,11 @@ def test_alarm_during_a_jog() -> None:
         assert all(s.t_host_s <= time.monotonic() for s in status)
         with pytest.raises(GrblAlarm):
             g.wait(1)
-        # recovery: a soft reset clears it, unlock, move again
+        # recovery: a soft reset clears it; the position is not trusted after a hard limit
         g.reset()
-        g.unlock()
+        with pytest.raises(GrblAlarm):
+            g.move_to(30.0, 30.0, 6000)
+        g.home()
         g.move_to(30.0, 30.0, 6000)
         g.wait(5)
         assert g.position_mm() == pytest.approx((30.0, 30.0), abs=1e-3)
@@ -479,7 +494,7 @@ def test_host_watchdog() -> None:
 
 def test_context_manager_stops_on_exception() -> None:
     fake = FakeGrbl()
-    g = Grbl(SerialTransport(fake.port), GrblConfig(), port_name=fake.port)
+    g = connect(fake)
     try:
         with pytest.raises(KeyError), g:
             g.follow(*path(3.0))
@@ -527,3 +542,54 @@ def test_smoothed_segments_keep_grbl_junctions_above_the_planned_speed() -> None
     assert all(0.015 - 1e-9 <= s[1] - s[0] <= 0.05 + 1e-9 for s in smooth[:-1])
     feeds = np.array([s[4] for s in smooth]) / 60
     assert np.allclose(feeds, v, rtol=0.01)
+
+
+def test_pace_keeper_speeds_up_as_the_delay_grows_and_holds_a_constant_delay() -> None:
+    from opt.segments import PaceKeeper
+
+    t = np.linspace(0.0, 4.0, 401)
+    x, y = 10.0 + 20.0 * t, 10.0 + 5.0 * np.sin(t)  # 20 mm/s along x
+    segs = plan_segments(t, x, y, 0.05)
+    pk = PaceKeeper(segs, float(x[0]), float(y[0]), time_constant_s=1.0)
+    # the machine 0.05 s behind for the reference window, then 0.15 s behind
+    for ts in np.arange(0.05, 1.0, 0.05):
+        pk.report(ts, float(np.interp(ts - 0.05, t, x)), float(np.interp(ts - 0.05, t, y)))
+    assert pk.factor == 1.0 and pk.reference_delay_s is None  # still measuring the reference
+    f = pk.report(1.5, float(np.interp(1.35, t, x)), float(np.interp(1.35, t, y)))
+    assert pk.reference_delay_s == pytest.approx(0.05, abs=0.002)
+    assert pk.delay_s == pytest.approx(0.15, abs=0.002) and f == pytest.approx(1.10, abs=0.003)
+    f = pk.report(2.0, float(np.interp(2.0 - 0.05, t, x)), float(np.interp(1.95, t, y)))
+    assert f == pytest.approx(1.0, abs=0.003)  # back on the reference delay
+    f = pk.report(2.5, float(np.interp(2.5 - 0.6, t, x)), float(np.interp(1.9, t, y)))
+    assert f == 1.15  # clipped (and the search window keeps the estimate near the last one)
+
+
+def test_the_driver_in_its_own_process_forwards_calls_errors_faults_and_logs(caplog) -> None:
+    import logging
+
+    from rig.grbl.process import GrblProcess
+
+    fake = FakeGrbl(alarm_at_start=True)
+    try:
+        with caplog.at_level(logging.INFO, logger="rig.grbl.device"):
+            g = GrblProcess.open(fake.port, GrblConfig())
+            try:
+                assert g.state == "Alarm" and not g.position_known
+                assert g.limits.vmax_mm_s == (120.0, 120.0)
+                with pytest.raises(GrblAlarm, match=r"\$H") as info:  # raised in the child
+                    g.move_to(20.0, 20.0)
+                assert info.value.code is None and "Alarm" in info.value.meaning
+                g.home()
+                g.move_to(20.0, 20.0, 6000)
+                g.wait(5)
+                assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
+                assert g.drain_status() and g.fault is None
+                fake.alarm_on_jog = fake.n_jogs + 1
+                g.move_to(30.0, 30.0, 6000)
+                assert wait_for(lambda: g.fault is not None)
+                assert isinstance(g.fault, GrblAlarm) and g.fault.code == 1  # a fault as a value
+            finally:
+                g.close()
+        assert "ALARM:1" in caplog.text  # the child's log lines reach the parent's logging
+    finally:
+        fake.close()
