@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -32,17 +32,10 @@ from rig.grbl import (
 )
 from rig.transport import SerialTransport
 from tests.rig.fakes import FakeGrbl
+from tests.rig.polling import wait_for
 
 pytestmark = pytest.mark.pty
 
-
-def wait_for(pred: Callable[[], bool], timeout: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def connect(fake: FakeGrbl, *, home: bool = True, **cfg) -> Grbl:

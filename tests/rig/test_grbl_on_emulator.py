@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -23,15 +23,7 @@ from rig.grbl import (
 from sim.grbl import PROJECT_SETTINGS
 from sim.grbl import GrblConfig as EmuConfig
 from tests.rig.emulated import EmulatedGrbl
-
-
-def wait_for(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
+from tests.rig.polling import wait_for
 
 
 def open_driver(emu: EmulatedGrbl, *, home: bool = True, **cfg) -> Grbl:
