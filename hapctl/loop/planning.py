@@ -132,6 +132,9 @@ def _recv(stream: Any) -> Any:
 def worker_main() -> None:
     """The planner process: requests on stdin, plans on stdout (pickled, length-prefixed)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # background work: on a rig host the drivers and the simulated or real devices come first
+    # (a niceness raised by a user cannot be lowered again without privileges, so only +5)
+    os.nice(5)
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     sys.stdout = sys.stderr  # IPOPT and prints must not corrupt the pipe
     state: _WorkerState | None = None
