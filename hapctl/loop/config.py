@@ -62,7 +62,9 @@ class LoopConfig:
     ceiling_lane_mm: float = 2.0
     """Lane spacing of the dense raster the ceiling model is trained on (mm)."""
     ceiling_max_steps: int = 10_000
-    """Most optimiser steps of the ceiling model (it stops earlier when it has converged)."""
+    """Most optimiser steps of the ceiling model (it stops earlier when it has converged); 0: no
+    ceiling (the test variance and the noise floor only: sweeps skip the dense raster and the
+    offline training, minutes per scene and seed)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -83,4 +85,5 @@ class LoopConfig:
         check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")
         check(self.ceiling_lane_mm > 0, "loop.ceiling_lane_mm", "must be positive")
-        check(self.ceiling_max_steps >= 1, "loop.ceiling_max_steps", "must be at least 1")
+        check(self.ceiling_max_steps >= 0, "loop.ceiling_max_steps",
+              "must be 0 (no ceiling) or more")

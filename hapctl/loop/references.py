@@ -134,9 +134,10 @@ def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: 
     return (best_state if best_state is not None else trainer.model_copy()), best_steps
 
 
-def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet, normalise: Any,
+def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet | None, normalise: Any,
                    model_config: Any, seed: int, max_steps: int) -> ReferenceLevels:
-    """The levels from the test set, its repeat and the dense training raster (raw counts)."""
+    """The levels from the test set, its repeat and the dense training raster (raw counts);
+    without the raster (`dense=None`) the ceiling is NaN."""
     from hapctl.model import conditional_mse
 
     motion = bool(getattr(model_config, "motion_condition", False))
@@ -145,16 +146,18 @@ def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet, normalise: An
     xr = repeat.x(normalise)
     f = test.feature
     fa = f[ia]
-    model, steps = train_to_convergence(model_config, dense.x(normalise), dense.conditions(motion),
-                                        seed, max_steps)
-    per = np.asarray(conditional_mse(model, x, test.conditions(motion), reduction="none"))
+    per, steps = np.full(len(x), math.nan), 0
+    if dense is not None:
+        model, steps = train_to_convergence(model_config, dense.x(normalise),
+                                            dense.conditions(motion), seed, max_steps)
+        per = np.asarray(conditional_mse(model, x, test.conditions(motion), reduction="none"))
     return ReferenceLevels(
         test_var=data_variance(x), noise_floor=noise_floor(x[ia], xr[ib]),
         ceiling_mse=float(per.mean()),
         test_var_features=data_variance(x[f]) if f.any() else math.nan,
         noise_floor_features=noise_floor(x[ia][fa], xr[ib][fa]) if fa.any() else math.nan,
         ceiling_mse_features=float(per[f].mean()) if f.any() else math.nan,
-        ceiling_steps=int(steps), ceiling_samples=len(dense))
+        ceiling_steps=int(steps), ceiling_samples=len(dense) if dense is not None else 0)
 
 
 def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any, model_config: Any,
@@ -169,9 +172,11 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
     repeat = cached_sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
                                 loop.feature_radius_mm, directory, noise_seed=NOISE_SEED)
     lane = loop.ceiling_lane_mm
-    dense = cached_sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
-                               loop.feature_radius_mm, directory, noise_seed=CEILING_NOISE_SEED,
-                               offset_mm=lane / 2)
+    dense = None
+    if loop.ceiling_max_steps > 0:
+        dense = cached_sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
+                                   loop.feature_radius_mm, directory,
+                                   noise_seed=CEILING_NOISE_SEED, offset_mm=lane / 2)
     digest = cache_key(
         scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
         seed=seed, lane=loop.test_lane_mm, speed=loop.test_speed_mm_s,
