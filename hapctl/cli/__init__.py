@@ -22,6 +22,7 @@ from hapctl.cli import (
     rig_cmd,
     scenes,
     sim_cmd,
+    study_cmd,
 )
 
 app = typer.Typer(
@@ -35,6 +36,7 @@ app.command("demo")(demo_run.demo)
 app.command("model-demo")(demo.demo)
 app.command("plan")(plan.plan)
 app.command("report")(report.report)
+app.command("study")(study_cmd.study)
 app.add_typer(bench.app, name="bench")
 app.add_typer(sim_cmd.app, name="sim")
 app.add_typer(scenes.app, name="scenes")
