@@ -17,7 +17,7 @@ def study(
     out: Path = typer.Option(..., "--out", help="Study directory (created; a study already there is continued)."),
     config: Path = typer.Option(None, "--config", help="TOML run config every run starts from: \\[loop] \\[model] \\[align] \\[planner] \\[sim]."),
     vary: list[str] = typer.Option([], "--vary", help="TABLE.FIELD=V1,V2: every strategy also with each value (an ablation); repeatable (their product)."),
-    default_strategy: str = typer.Option(None, "--default-strategy", help="The arm ratios are taken against (default: the strategy `hapctl sim run` uses)."),
+    default_strategy: str = typer.Option(None, "--default-strategy", help="The arm ratios are taken against (default: the strategy `hapctl sim run` uses, when swept; else the first)."),
     executor: str = typer.Option("local", "--executor", help="local (a process pool over this machine's cores) or ray (tasks on a running Ray cluster)."),
     address: str = typer.Option(None, "--address", help="Ray cluster: auto, or the head's host:port (with --executor ray)."),
     workers: int = typer.Option(None, "--workers", help="Runs at once (default: the cores, or the cluster's CPUs)."),
@@ -38,7 +38,10 @@ def study(
         raise ConfigError(f"--workers must be at least 1, got {workers}")
     base = load_toml(config) if config is not None else {}
     arms = tuple(s.strip() for s in strategies.split(",") if s.strip())
-    default = default_strategy or LoopConfig().strategy
+    # the arm ratios are taken against: the one named, else `hapctl sim run`'s when it is swept,
+    # else the first
+    default = default_strategy or (LoopConfig().strategy if LoopConfig().strategy in arms
+                                   else (arms[0] if arms else LoopConfig().strategy))
     spec = StudySpec(scenes=parse_scenes(scenes), strategies=arms, seeds=parse_seeds(seeds),
                      budget_mm=budget_mm, protocols=protocols, budget_s=budget_s,
                      variants=parse_vary(vary, base), base_config=base,

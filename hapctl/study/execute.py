@@ -102,6 +102,7 @@ def result_row(task: Task, s: dict[str, Any], wall_s: float) -> dict[str, Any]:
         "feature_mse_by_episode": s.get("feature_mse_by_episode") or [],
         "path_mm_by_episode": s.get("path_mm_by_episode") or [],
         "time_s_by_episode": s.get("time_s_by_episode") or [],
+        "references": s.get("references"),  # the scene's levels for this seed (or None)
     }
 
 

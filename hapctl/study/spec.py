@@ -136,15 +136,14 @@ def parse_scenes(text: str) -> tuple[str, ...]:
 def parse_seeds(text: str) -> tuple[int, ...]:
     """`N` (seeds 1..N) or a comma-separated list of seeds."""
     try:
-        if "," in text:
-            seeds = tuple(int(s) for s in text.split(",") if s.strip())
-        else:
-            n = int(text)
-            if n < 1:
-                raise ConfigError(f"--seeds: a count must be at least 1, got {n}")
-            seeds = tuple(range(1, n + 1))
+        values = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise ConfigError(f"--seeds: expected a count or a list of integers, got {text!r}") from None
+    if "," not in text:
+        if not values or values[0] < 1:
+            raise ConfigError(f"--seeds: a count must be at least 1, got {text!r}")
+        values = list(range(1, values[0] + 1))
+    seeds = tuple(values)
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"--seeds: a seed is repeated in {text!r}")
     return seeds

@@ -1,0 +1,149 @@
+"""`hapctl study` end to end: a small sweep on the local pool, resumed, and the same sweep on a
+Ray head started here, with identical results for identical seeds."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hapctl.cli import main
+
+SMALL = """
+[loop]
+test_lane_mm = 24.0
+test_speed_mm_s = 100.0
+entropy_cells = 24
+latents = 4
+ceiling_max_steps = 0
+
+[planner]
+horizon_s = 6.0
+knots = 60
+control_intervals = 30
+max_iter = 40
+
+[model]
+steps_per_data_s = 10.0
+"""
+ARGS = ["--scenes", "leaf", "--strategies", "random,raster", "--seeds", "2", "--budget-mm", "400"]
+# what a run's result may not differ in between two executions of the same seed
+VOLATILE = {"wall_s", "run_id"}
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("study-cache")
+
+
+@pytest.fixture(scope="module")
+def config(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("study-config") / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def rows(out: Path) -> list[dict]:
+    with (out / "results.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def study(out: Path, config: Path, *extra: str, capsys) -> dict:
+    code = main(["study", *ARGS, "--config", str(config), "--out", str(out), "--json", *extra])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    return json.loads(cap.out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def local_study(tmp_path_factory, config, cache):
+    """The small sweep on the local pool, once for the module: (directory, summary)."""
+    out = tmp_path_factory.mktemp("local") / "study"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HAPCTL_CACHE", str(cache))
+        code = main(["study", *ARGS, "--config", str(config), "--out", str(out), "--workers", "2"])
+    assert code == 0
+    return out, json.loads((out / "summary.json").read_text())
+
+
+def stable(rs: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in VOLATILE} for r in rs]
+
+
+@pytest.mark.slow
+def test_local_sweep_writes_results_and_resumes(local_study, config, cache, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("HAPCTL_CACHE", str(cache))
+    out, s = local_study
+    rs = rows(out)
+    assert len(rs) == 4 and {(r["strategy"], r["seed"]) for r in rs} == {
+        ("random", "1"), ("random", "2"), ("raster", "1"), ("raster", "2")}
+    for r in rs:
+        assert float(r["path_mm"]) == pytest.approx(400.0, rel=1e-6)  # equal path
+        assert float(r["feature_mse"]) > 0 and 0 <= float(r["salience_auc"]) <= 1
+        assert len(r["feature_mse_by_episode"].split()) == int(r["episodes"]) >= 1
+        assert float(r["explained_features"]) < 1  # the noise floor bounds it
+    assert s["default_strategy"] == "random" and s["runs"] == 4  # sim run's active is not swept
+    leaf = s["scenes"]["leaf"]
+    assert set(leaf["median_feature_mse"]) == {"random", "raster"} and "ratio_default_vs_raster" in leaf
+    for name in ("bars_path.png", "curves_path.png", "maps_path.png", "summary.json", "results.csv"):
+        assert (out / name).stat().st_size > 0, name
+    # resumed: nothing is recomputed, the results are the same
+    marks = {p: p.stat().st_mtime_ns for p in out.glob("runs/*/result.json")}
+    s2 = study(out, config, capsys=capsys)
+    assert {p: p.stat().st_mtime_ns for p in out.glob("runs/*/result.json")} == marks
+    assert rows(out) == rs and s2["scenes"] == s["scenes"]
+    # a run whose row was lost (the study killed after the run) is read back from its store
+    victim = next(out.glob("runs/*/result.json"))
+    victim.unlink()
+    study(out, config, capsys=capsys)
+    assert stable(rows(out)) == stable(rs)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def ray_head(cache):
+    ray = Path(sys.executable).parent / "ray"
+    port = free_port()
+    env = {**os.environ, "HAPCTL_CACHE": str(cache), "RAY_USAGE_STATS_ENABLED": "0"}
+    subprocess.run([str(ray), "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}",
+                    "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
+                   check=True, env=env, capture_output=True, timeout=180)
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([str(ray), "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+
+@pytest.mark.slow
+def test_ray_sweep_matches_the_local_one(tmp_path, local_study, config, cache, ray_head, monkeypatch,
+                                        capsys) -> None:
+    monkeypatch.setenv("HAPCTL_CACHE", str(cache))
+    local, _ = local_study
+    on_ray = tmp_path / "ray"
+    s = study(on_ray, config, "--executor", "ray", "--address", ray_head, capsys=capsys)
+    assert s["runs"] == 4
+    assert stable(rows(on_ray)) == stable(rows(local))
+
+
+def test_bad_options_are_one_line(tmp_path, capsys) -> None:
+    for argv, match in (
+        (["--scenes", "nowhere"], "neither a built-in scene"),
+        (["--protocol", "both"], "needs --budget-s"),
+        (["--executor", "ray"], "needs --address"),
+        (["--strategies", "random", "--default-strategy", "raster"], "not among --strategies"),
+        (["--protocol", "sideways"], "path, time or both"),
+    ):
+        code = main(["study", "--budget-mm", "400", "--seeds", "1", "--out", str(tmp_path / "x"), *argv])
+        err = capsys.readouterr().err
+        assert code == 2 and match in err and "Traceback" not in err, (argv, err)
