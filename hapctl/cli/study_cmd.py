@@ -11,12 +11,12 @@ def study(
     scenes: str = typer.Option("all", "--scenes", help="'all', or comma-separated built-in scene names and scene files (.yaml/.png)."),
     strategies: str = typer.Option("active,uniform,random,raster", "--strategies", help="Comma-separated strategies (see `hapctl sim run --help`)."),
     seeds: str = typer.Option("3", "--seeds", help="N (seeds 1..N) or a comma-separated list of seeds."),
-    budget_mm: float = typer.Option(..., "--budget-mm", help="Path length every run spends under the equal-path protocol (mm)."),
+    budget_mm: float = typer.Option(None, "--budget-mm", help="Path length every run spends under the equal-path protocol (mm)."),
     budget_s: float = typer.Option(None, "--budget-s", help="Seconds every run spends under the equal-time protocol."),
     protocol: str = typer.Option("path", "--protocol", help="path (equal path length, the paper's), time (equal time) or both."),
     out: Path = typer.Option(..., "--out", help="Study directory (created; a study already there is continued)."),
     config: Path = typer.Option(None, "--config", help="TOML run config every run starts from: \\[loop] \\[model] \\[align] \\[planner] \\[sim]."),
-    vary: list[str] = typer.Option([], "--vary", help="TABLE.FIELD=V1,V2: every strategy also with each value (an ablation); repeatable (their product)."),
+    vary: list[str] = typer.Option([], "--vary", help="TABLE.FIELD=V1,V2: every strategy with each value instead (an ablation; the config's own value is the plain strategy); repeatable (their product)."),
     default_strategy: str = typer.Option(None, "--default-strategy", help="The arm ratios are taken against (default: the strategy `hapctl sim run` uses, when swept; else the first)."),
     executor: str = typer.Option("local", "--executor", help="local (a process pool over this machine's cores) or ray (tasks on a running Ray cluster)."),
     address: str = typer.Option(None, "--address", help="Ray cluster: auto, or the head's host:port (with --executor ray)."),
@@ -43,7 +43,7 @@ def study(
     default = default_strategy or (LoopConfig().strategy if LoopConfig().strategy in arms
                                    else (arms[0] if arms else LoopConfig().strategy))
     spec = StudySpec(scenes=parse_scenes(scenes), strategies=arms, seeds=parse_seeds(seeds),
-                     budget_mm=budget_mm, protocols=protocols, budget_s=budget_s,
+                     budget_mm=budget_mm if budget_mm is not None else 0.0, protocols=protocols, budget_s=budget_s,
                      variants=parse_vary(vary, base), base_config=base,
                      default_strategy=default)
     if default not in arms:

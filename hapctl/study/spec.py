@@ -91,8 +91,9 @@ class StudySpec:
                               f"(known: {', '.join(STRATEGIES)})")
         if not self.seeds or any(s < 0 for s in self.seeds):
             raise ConfigError("--seeds: give a count of at least 1 or a list of seeds >= 0")
-        if not self.budget_mm > 0:
-            raise ConfigError(f"--budget-mm must be positive, got {self.budget_mm:g}")
+        if "path" in self.protocols and not self.budget_mm > 0:
+            raise ConfigError("--protocol path needs a positive --budget-mm (the millimetres "
+                              f"every strategy runs), got {self.budget_mm:g}")
         bad = [p for p in self.protocols if p not in PROTOCOLS]
         if bad or not self.protocols:
             raise ConfigError("--protocol must be path, time or both")

@@ -80,7 +80,7 @@ def test_scenes_and_seeds_options(tmp_path) -> None:
 @pytest.mark.parametrize(("kw", "match"), [
     ({"strategies": ("active", "zigzag")}, "unknown strategy 'zigzag'"),
     ({"protocols": ("time",)}, "needs --budget-s"),
-    ({"budget_mm": 0.0}, "must be positive"),
+    ({"budget_mm": 0.0}, "needs a positive --budget-mm"),
     ({"protocols": ("space",)}, "path, time or both"),
 ])
 def test_bad_specs_are_named(kw: dict, match: str) -> None:
