@@ -104,7 +104,14 @@ def check_gantry(port: str, config: GrblConfig | None = None) -> dict[str, Any]:
     try:
         out.update(gantry_summary(g))
         if g.state == "Alarm":
-            out["reasons"].append("in the Alarm state: home ($H) or unlock ($X) before use")
+            alarms = [m for _, m in g.messages() if m.startswith("ALARM:")]
+            if g.settings is not None and g.settings.homing and not alarms:
+                # GRBL with $22=1 powers up in Alarm (the homing lock): the port open's reset
+                # did that, not a fault; every command that moves homes first (--home)
+                out.setdefault("warnings", []).append(
+                    "in Alarm after the port open's reset (homing lock, $22=1): home ($H) before use")
+            else:
+                out["reasons"].append("in the Alarm state: home ($H) or unlock ($X) before use")
         if g.settings is not None and not g.settings.soft_limits:
             out["warnings"] = ["soft limits are off ($20=0): only the driver's workspace check guards the travel"]
         if g.settings is not None and g.settings.report_inches:
