@@ -33,10 +33,7 @@ SMALL_ENV = {
 }
 CELL_TIMEOUT_S = 600
 # notebooks that do not assert their figures yet: strict, so the mark must go when they do
-PENDING = {
-    "simulated_validation": "rewritten by the lead for issue 11 (it will read `hapctl study` "
-                            "results and assert its claims); remove this entry with the rewrite",
-}
+PENDING: dict[str, str] = {}
 
 
 def params() -> list[Any]:
