@@ -1,15 +1,9 @@
-"""GRBL 1.1 gantry: pure protocol (`rig.grbl.protocol`), the device class (`rig.grbl.device`)."""
+"""GRBL 1.1 gantry: pure protocol (`rig.grbl.protocol`), pure driver parts (`config`,
+`records`, `limits`, `window`), and the threaded device class (`rig.grbl.device`)."""
 
-from rig.grbl.device import (
-    Grbl,
-    GrblCommand,
-    GrblConfig,
-    GrblLimits,
-    GrblStatus,
-    TrackingStats,
-    plan_segments,
-    tracking_stats,
-)
+from opt.segments import plan_segments
+from rig.grbl.config import GrblConfig
+from rig.grbl.device import Grbl
 from rig.grbl.errors import (
     GrblAlarm,
     GrblConfigError,
@@ -26,6 +20,7 @@ from rig.grbl.errors import (
     WorkspaceError,
 )
 from rig.grbl.protocol import ALARM_CODES, ERROR_CODES, GrblParseError, parse_line
+from rig.grbl.records import GrblCommand, GrblLimits, GrblStatus, TrackingStats, tracking_stats
 
 __all__ = [
     "ALARM_CODES",
