@@ -26,7 +26,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: $(STAMP)
-	$(BIN)/ruff check hapctl sim rig opt tests
+	$(BIN)/ruff check hapctl sim rig opt wire tests
 	$(BIN)/mypy
 
 bench: $(STAMP)

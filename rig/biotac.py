@@ -1,4 +1,6 @@
-"""BioTac over a microcontroller bridge: the frame codec (pure), a reader thread, tare.
+"""BioTac over a microcontroller bridge: the streaming decoder and a reader thread. The frame
+codec is `wire.bridge` (shared with the simulated bridge in `sim`); the tare (normalisation) is
+the loop's, `hapctl.loop.tare`.
 
 Frame (little-endian, 100 frames/s; docs/biotac-bridge.md):
 
@@ -14,33 +16,40 @@ Frame (little-endian, 100 frames/s; docs/biotac-bridge.md):
 
 `FrameDecoder` is the streaming decoder (resynchronises on the sync bytes, drops and counts
 frames with a bad CRC, counts garbage bytes, gaps and out-of-order frames, unwraps seq).
-`BiotacReader` runs it on a thread over a transport and stamps host receive times. `Tare` is the
-pure-numpy baseline/range normalisation (no serial needed; hapctl uses it on simulated data).
+`BiotacReader` runs it on a thread over a transport and stamps host receive times.
 """
 
 from __future__ import annotations
 
-import binascii
 import collections
 import math
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-N_ELECTRODES = 19
-COUNTS_MAX = 4095
-SYNC = b"\xa5\x5a"
-VERSION = 1
-FLAG_EXTRAS = 0x01
-HEADER = struct.Struct("<2sBBIQ")  # sync, version, flags, seq, t_device_us
-FRAME_LEN = HEADER.size + 2 * N_ELECTRODES + 2  # 56
-FRAME_LEN_EXTRAS = FRAME_LEN + 6  # 62
-SEQ_MOD = 1 << 32
+from wire.bridge import (  # noqa: F401 (the codec, re-exported)
+    COUNTS_MAX,
+    FLAG_EXTRAS,
+    FRAME_LEN,
+    FRAME_LEN_EXTRAS,
+    HEADER,
+    N_ELECTRODES,
+    SEQ_MOD,
+    SYNC,
+    VERSION,
+    BridgeFrame,
+    FrameError,
+    crc16,
+    crc16_bitwise,
+    decode_frame,
+    encode_frame,
+    frame_length,
+)
 
 
 class BridgeError(RuntimeError):
@@ -57,105 +66,6 @@ class BridgeTimeout(BridgeError, TimeoutError):
 
 class BridgeCorrupt(BridgeError):
     """Too many bad frames (CRC failures, garbage) in a short time: the link is not reliable."""
-
-
-class FrameError(ValueError):
-    """A byte string is not a valid bridge frame (names the reason)."""
-
-
-@dataclass(frozen=True, slots=True)
-class BridgeFrame:
-    """One decoded frame (satisfies hapctl.devices.TactileFrame once the reader stamps it)."""
-
-    seq: int  # unwrapped by the decoder (raw 32-bit value in seq_raw)
-    t_device_s: float  # bridge clock
-    t_host_s: float  # host receive time (nan from the pure decoder)
-    counts: np.ndarray  # (19,) int64, 0..4095
-    extras: tuple[int, int, int] | None = None  # pdc, tac, tdc
-    seq_raw: int = 0
-
-
-def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no xorout)."""
-    return binascii.crc_hqx(data, 0xFFFF)
-
-
-def crc16_bitwise(data: bytes) -> int:
-    """The same CRC written out bit by bit (reference for tests and firmware authors)."""
-    crc = 0xFFFF
-    for byte in data:
-        crc ^= byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-            crc &= 0xFFFF
-    return crc
-
-
-def encode_frame(
-    seq: int,
-    t_device_us: int,
-    counts: Iterable[int],
-    extras: tuple[int, int, int] | None = None,
-) -> bytes:
-    """Encode one frame. Raises FrameError for values the format cannot carry."""
-    c = np.asarray(list(counts) if not isinstance(counts, np.ndarray) else counts)
-    if c.shape != (N_ELECTRODES,):
-        raise FrameError(f"need {N_ELECTRODES} electrode counts, got shape {c.shape}")
-    if not np.issubdtype(c.dtype, np.integer):
-        if not np.all(np.isfinite(c)) or not np.all(c == np.round(c)):
-            raise FrameError("electrode counts must be integers")
-        c = c.astype(np.int64)
-    if c.min() < 0 or c.max() > COUNTS_MAX:
-        raise FrameError(f"electrode counts must be 0..{COUNTS_MAX}, got {c.min()}..{c.max()}")
-    if not (0 <= seq < SEQ_MOD):
-        raise FrameError(f"seq must be a uint32, got {seq}")
-    if not (0 <= t_device_us < 1 << 64):
-        raise FrameError(f"t_device_us must be a uint64, got {t_device_us}")
-    flags = 0
-    payload = struct.pack(f"<{N_ELECTRODES}H", *(int(v) for v in c))
-    if extras is not None:
-        if len(extras) != 3 or not all(0 <= int(v) <= COUNTS_MAX for v in extras):
-            raise FrameError(f"extras must be three counts 0..{COUNTS_MAX}, got {extras!r}")
-        flags = FLAG_EXTRAS
-        payload += struct.pack("<3H", *(int(v) for v in extras))
-    body = HEADER.pack(SYNC, VERSION, flags, seq, t_device_us) + payload
-    return body + struct.pack("<H", crc16(body[2:]))
-
-
-def frame_length(flags: int) -> int:
-    return FRAME_LEN_EXTRAS if flags & FLAG_EXTRAS else FRAME_LEN
-
-
-def decode_frame(data: bytes, t_host_s: float = math.nan) -> BridgeFrame:
-    """Decode exactly one frame (seq not unwrapped). Raises FrameError naming the problem."""
-    if len(data) < HEADER.size:
-        raise FrameError(f"truncated frame: {len(data)} bytes, header needs {HEADER.size}")
-    sync, version, flags, seq, t_us = HEADER.unpack_from(data)
-    if sync != SYNC:
-        raise FrameError(f"bad sync bytes {sync.hex()}")
-    if version != VERSION:
-        raise FrameError(f"unknown frame version {version}")
-    if flags & ~FLAG_EXTRAS:
-        raise FrameError(f"reserved flag bits set: 0x{flags:02x}")
-    n = frame_length(flags)
-    if len(data) < n:
-        raise FrameError(f"truncated frame: {len(data)} bytes, expected {n}")
-    if len(data) > n:
-        raise FrameError(f"frame too long: {len(data)} bytes, expected {n}")
-    (crc,) = struct.unpack_from("<H", data, n - 2)
-    if crc != crc16(data[2 : n - 2]):
-        raise FrameError(f"CRC mismatch (frame seq {seq})")
-    vals = struct.unpack_from(f"<{N_ELECTRODES}H", data, HEADER.size)
-    counts = np.array(vals, dtype=np.int64)
-    if counts.max() > COUNTS_MAX:
-        raise FrameError(f"electrode count above {COUNTS_MAX} (upper 4 bits set) in seq {seq}")
-    extras = None
-    if flags & FLAG_EXTRAS:
-        e = struct.unpack_from("<3H", data, HEADER.size + 2 * N_ELECTRODES)
-        if max(e) > COUNTS_MAX:
-            raise FrameError(f"extra channel above {COUNTS_MAX} in seq {seq}")
-        extras = (e[0], e[1], e[2])
-    return BridgeFrame(seq, t_us * 1e-6, t_host_s, counts, extras, seq)
 
 
 @dataclass
@@ -451,139 +361,3 @@ def electrode_health(
     if stuck:
         reasons.append(f"electrodes {list(stuck)} stuck (std <= {stuck_std_counts} counts)")
     return ElectrodeHealth(saturated, stuck, tuple(float(v) for v in std), not reasons, tuple(reasons))
-
-
-@dataclass
-class Tare:
-    """Per-electrode baseline and range: x = (counts - lo) / (hi - lo), clipped to [0, 1].
-
-    `baseline` is the rest value (median of a capture at rest); `lo`/`hi` the range scaled to
-    [0, 1]. Values outside it are clipped and counted per electrode (`clipped_low/high`).
-    Contact lowers BioTac electrode impedance counts, so `from_rest` puts rest near the top of
-    the range and `span_counts` below it."""
-
-    baseline: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    noise: np.ndarray
-    created_unix_s: float = 0.0
-    clipped_low: np.ndarray = field(default_factory=lambda: np.zeros(N_ELECTRODES, np.int64))
-    clipped_high: np.ndarray = field(default_factory=lambda: np.zeros(N_ELECTRODES, np.int64))
-    n_samples: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("baseline", "lo", "hi", "noise"):
-            v = np.asarray(getattr(self, name), dtype=float)
-            if v.shape != (N_ELECTRODES,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"Tare.{name} must be {N_ELECTRODES} finite numbers")
-            setattr(self, name, v)
-        if not np.all(self.hi > self.lo):
-            bad = int(np.argmax(~(self.hi > self.lo)))
-            raise ValueError(f"Tare: electrode {bad} has an empty range lo={self.lo[bad]} hi={self.hi[bad]}")
-
-    @classmethod
-    def from_rest(
-        cls,
-        rest_counts: np.ndarray,
-        *,
-        span_counts: float | np.ndarray = 1000.0,
-        headroom_sigma: float = 4.0,
-        created_unix_s: float | None = None,
-    ) -> Tare:
-        """Baseline from a capture at rest; range [baseline - span, baseline + headroom]."""
-        rest = _capture(rest_counts)
-        base = np.median(rest, axis=0)
-        noise = _robust_std(rest)
-        head = np.maximum(headroom_sigma * noise, 1.0)
-        span = np.broadcast_to(np.asarray(span_counts, dtype=float), (N_ELECTRODES,))
-        if not np.all(span > 0):
-            raise ValueError("Tare.from_rest: span_counts must be positive")
-        lo = np.clip(base - span, 0, COUNTS_MAX)
-        hi = np.clip(base + head, 0, COUNTS_MAX)
-        return cls(base, lo, hi, noise, time.time() if created_unix_s is None else created_unix_s)
-
-    @classmethod
-    def from_range(
-        cls,
-        rest_counts: np.ndarray,
-        samples: np.ndarray,
-        *,
-        percentiles: tuple[float, float] = (0.5, 99.5),
-        created_unix_s: float | None = None,
-    ) -> Tare:
-        """Baseline from a rest capture; range from percentiles of an exploration capture."""
-        rest = _capture(rest_counts)
-        s = _capture(samples)
-        base = np.median(rest, axis=0)
-        noise = _robust_std(rest)
-        lo = np.percentile(np.vstack([s, rest]), percentiles[0], axis=0)
-        hi = np.percentile(np.vstack([s, rest]), percentiles[1], axis=0)
-        hi = np.maximum(hi, lo + 1.0)
-        return cls(base, lo, hi, noise, time.time() if created_unix_s is None else created_unix_s)
-
-    def normalise(self, counts: np.ndarray) -> np.ndarray:
-        """Scale (..., 19) counts to [0, 1]; clipped values are counted."""
-        c = np.asarray(counts, dtype=float)
-        if c.shape[-1] != N_ELECTRODES:
-            raise ValueError(f"last axis must be {N_ELECTRODES} electrodes, got shape {c.shape}")
-        x = (c - self.lo) / (self.hi - self.lo)
-        flat = x.reshape(-1, N_ELECTRODES)
-        self.clipped_low += (flat < 0).sum(axis=0)
-        self.clipped_high += (flat > 1).sum(axis=0)
-        self.n_samples += flat.shape[0]
-        return np.clip(x, 0.0, 1.0)
-
-    def denormalise(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray(x, dtype=float) * (self.hi - self.lo) + self.lo
-
-    @property
-    def clipped_fraction(self) -> float:
-        total = self.n_samples * N_ELECTRODES
-        return float((self.clipped_low.sum() + self.clipped_high.sum()) / total) if total else 0.0
-
-    def to_mapping(self) -> dict[str, Any]:
-        return {
-            "created_unix_s": float(self.created_unix_s),
-            "baseline": [float(v) for v in self.baseline],
-            "lo": [float(v) for v in self.lo],
-            "hi": [float(v) for v in self.hi],
-            "noise": [float(v) for v in self.noise],
-            "clipped_low": [int(v) for v in self.clipped_low],
-            "clipped_high": [int(v) for v in self.clipped_high],
-            "n_samples": int(self.n_samples),
-        }
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> Tare:
-        known = {"created_unix_s", "baseline", "lo", "hi", "noise", "clipped_low", "clipped_high", "n_samples"}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"Tare: unknown field {sorted(unknown)[0]!r}")
-        for k in ("baseline", "lo", "hi", "noise"):
-            if k not in data:
-                raise ValueError(f"Tare: missing field {k!r}")
-        t = cls(
-            np.asarray(data["baseline"], float), np.asarray(data["lo"], float),
-            np.asarray(data["hi"], float), np.asarray(data["noise"], float),
-            float(data.get("created_unix_s", 0.0)),
-        )
-        if "clipped_low" in data:
-            t.clipped_low = np.asarray(data["clipped_low"], np.int64)
-            t.clipped_high = np.asarray(data["clipped_high"], np.int64)
-            t.n_samples = int(data.get("n_samples", 0))
-        return t
-
-
-def _capture(counts: np.ndarray) -> np.ndarray:
-    c = np.asarray(counts, dtype=float)
-    if c.ndim != 2 or c.shape[1] != N_ELECTRODES or c.shape[0] < 2:
-        raise ValueError(f"need an (n >= 2, 19) capture of counts, got shape {c.shape}")
-    if not np.all(np.isfinite(c)):
-        raise ValueError("capture contains NaN or infinite counts")
-    return c
-
-
-def _robust_std(c: np.ndarray) -> np.ndarray:
-    """Standard deviation from the median absolute deviation (ignores one-sample glitches)."""
-    mad = np.median(np.abs(c - np.median(c, axis=0)), axis=0)
-    return 1.4826 * mad

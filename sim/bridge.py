@@ -1,6 +1,6 @@
 """The BioTac bridge, firmware side: World tactile samples as the bridge's serial frames.
 
-The frame (shared spec with `rig`'s reader; little-endian, 100 frames/s):
+The frame (`wire.bridge`, the codec `rig`'s reader decodes with; little-endian, 100 frames/s):
 
 | offset | size | field |
 |---|---|---|
@@ -28,51 +28,27 @@ reader must resynchronise on the sync bytes), `drop_prob` leaves a frame out (a 
 
 from __future__ import annotations
 
-import binascii
 import math
-import struct
 from dataclasses import dataclass
 
 import numpy as np
 
-SYNC = b"\xa5\x5a"
-VERSION = 1
-FLAG_EXTRAS = 0x01
-N_ELECTRODES = 19
-FRAME_BYTES = 56
-FRAME_BYTES_EXTRAS = 62
-_HEAD = struct.Struct("<2sBBIQ")  # sync, version, flags, seq, t_device_us
-_ELECTRODES = struct.Struct("<19H")
-_EXTRAS = struct.Struct("<3H")
-_CRC = struct.Struct("<H")
+from wire.bridge import FRAME_LEN, FRAME_LEN_EXTRAS, N_ELECTRODES, SEQ_MOD, FrameError, crc16
+from wire.bridge import encode_frame as _encode
+
+__all__ = ["FRAME_LEN", "FRAME_LEN_EXTRAS", "N_ELECTRODES", "BioTacBridge", "BridgeConfigError",
+           "BridgeFaults", "FrameError", "crc16", "encode_frame"]
 
 
-class BridgeError(ValueError):
-    """Values that do not fit the frame (counts outside 0..4095, wrong shape, bad fault rates)."""
+class BridgeConfigError(ValueError):
+    """Fault rates of the simulated bridge out of range."""
 
 
-def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor."""
-    return binascii.crc_hqx(data, 0xFFFF)
-
-
-def encode_frame(seq: int, t_device_us: int, counts: np.ndarray | list[int], extras: tuple[int, int, int] | None = None) -> bytes:
-    """One bridge frame. seq wraps at 2^32 and t_device_us at 2^64, as the firmware's counters."""
-    c = np.asarray(counts)
-    if c.shape != (N_ELECTRODES,):
-        raise BridgeError(f"counts: expected shape (19,), got {c.shape}")
-    if not np.issubdtype(c.dtype, np.integer):
-        raise BridgeError(f"counts: expected integers, got dtype {c.dtype}")
-    if c.min() < 0 or c.max() > 4095:
-        raise BridgeError(f"counts: 12-bit values 0..4095 expected, got {int(c.min())}..{int(c.max())}")
-    flags = FLAG_EXTRAS if extras is not None else 0
-    body = _HEAD.pack(SYNC, VERSION, flags, int(seq) % (1 << 32), int(t_device_us) % (1 << 64))
-    body += _ELECTRODES.pack(*(int(v) for v in c))
-    if extras is not None:
-        if len(extras) != 3 or not all(0 <= int(v) <= 4095 for v in extras):
-            raise BridgeError(f"extras: three 12-bit values (pdc, tac, tdc) expected, got {extras!r}")
-        body += _EXTRAS.pack(*(int(v) for v in extras))
-    return body + _CRC.pack(crc16(body[2:]))
+def encode_frame(seq: int, t_device_us: int, counts: np.ndarray | list[int],
+                 extras: tuple[int, int, int] | None = None) -> bytes:
+    """One bridge frame (`wire.bridge.encode_frame`) with seq wrapped at 2^32 and t_device_us at
+    2^64, as the firmware's counters wrap. FrameError for values the frame cannot carry."""
+    return _encode(int(seq) % SEQ_MOD, int(t_device_us) % (1 << 64), counts, extras)
 
 
 @dataclass(frozen=True)
@@ -86,9 +62,9 @@ class BridgeFaults:
         for name in ("crc_prob", "garbage_prob", "drop_prob"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0.0 <= v <= 1.0):
-                raise BridgeError(f"{name}: a probability in 0..1 expected, got {v!r}")
+                raise BridgeConfigError(f"{name}: a probability in 0..1 expected, got {v!r}")
         if not (isinstance(self.garbage_max_bytes, int) and 1 <= self.garbage_max_bytes <= 4096):
-            raise BridgeError(f"garbage_max_bytes: 1..4096 expected, got {self.garbage_max_bytes!r}")
+            raise BridgeConfigError(f"garbage_max_bytes: 1..4096 expected, got {self.garbage_max_bytes!r}")
 
 
 class BioTacBridge:

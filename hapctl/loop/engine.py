@@ -157,7 +157,7 @@ class Explorer:
     def calibrate(self, rest_s: float = 1.0) -> None:
         """Tare at rest on the token and a first fit of the BioTac clock."""
         from hapctl.align import estimate_clocks
-        from rig.biotac import Tare
+        from hapctl.loop.tare import Tare
 
         self.plant.advance(rest_s)
         s = drain(self.plant)

@@ -163,7 +163,7 @@ def _restore(explorer: Any, store_run: Any, last: int) -> int:
     import torch
 
     from hapctl.align import ClockEstimates
-    from rig.biotac import Tare
+    from hapctl.loop.tare import Tare
 
     ep = store_run.episodes[last]
     state = torch.load(io.BytesIO(ep.checkpoint), map_location="cpu", weights_only=True)

@@ -1,5 +1,7 @@
-"""The direction of dependencies (CONVENTIONS.md): opt imports nothing of ours; sim and rig, peers,
-import only themselves and opt's pure numerics (the jog segmentation they share); and `import opt` / `import rig` / `import sim` stay cheap (no torch, pybullet, serial)."""
+"""The direction of dependencies (CONVENTIONS.md): opt and wire import nothing of ours; sim and rig,
+peers, import only themselves, opt's pure numerics (the jog segmentation they share) and wire (the
+byte formats they share); `import opt` / `import rig` / `import sim` stay cheap (no torch,
+pybullet, serial, casadi, cv2, ray); the simulated loop does not import rig."""
 
 from __future__ import annotations
 
@@ -11,8 +13,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-OURS = {"hapctl", "sim", "rig", "opt"}
-ALLOWED = {"opt": {"opt"}, "sim": {"sim", "opt"}, "rig": {"rig", "opt"}, "hapctl": OURS}
+OURS = {"hapctl", "sim", "rig", "opt", "wire"}
+ALLOWED = {"opt": {"opt"}, "wire": {"wire"}, "sim": {"sim", "opt", "wire"}, "rig": {"rig", "opt", "wire"},
+           "hapctl": OURS}
 
 
 def _imports(path: Path) -> set[str]:
@@ -36,12 +39,17 @@ def test_package_imports_only_what_it_may(package: str) -> None:
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("package", ["opt", "sim", "rig", "hapctl", "hapctl.cli"])
+@pytest.mark.parametrize("package", ["opt", "wire", "sim", "rig", "hapctl", "hapctl.cli"])
 def test_top_level_import_is_light(package: str) -> None:
     code = (
         f"import sys, {package}; "
-        "heavy = [m for m in ('torch', 'pybullet', 'serial', 'ray') if m in sys.modules]; "
+        "heavy = [m for m in ('torch', 'pybullet', 'serial', 'casadi', 'cv2', 'ray') if m in sys.modules]; "
         "print(','.join(heavy))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "", f"import {package} pulled in {out.stdout.strip()}"
+
+
+@pytest.mark.parametrize("module", ["hapctl/loop/engine.py", "hapctl/loop/run.py"])
+def test_the_simulated_loop_does_not_import_rig(module: str) -> None:
+    assert "rig" not in _imports(ROOT / module), f"{module} imports rig (the loop runs without it)"

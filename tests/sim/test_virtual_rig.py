@@ -67,22 +67,22 @@ def test_crc_is_ccitt_false() -> None:
 def test_bridge_frame_layout() -> None:
     import numpy as np
 
-    from sim.bridge import FRAME_BYTES, FRAME_BYTES_EXTRAS, BridgeError, encode_frame
+    from sim.bridge import FRAME_LEN, FRAME_LEN_EXTRAS, FrameError, encode_frame
 
     counts = np.arange(19) * 200 + 7
     frame = encode_frame(2**32 + 5, 123456789, counts)
-    assert len(frame) == FRAME_BYTES == 56
+    assert len(frame) == FRAME_LEN == 56
     assert frame[:4] == b"\xa5\x5a\x01\x00"
     assert struct.unpack_from("<IQ", frame, 4) == (5, 123456789)  # seq wraps at 2^32
     assert struct.unpack_from("<19H", frame, 16) == tuple(int(c) for c in counts)
     frames, bad, rest = decode_bridge(b"\x00\xa5junk" + frame + frame[:10])
     assert bad == 0 and frames == [(5, 123456789, tuple(int(c) for c in counts))] and rest == frame[:10]
     extra = encode_frame(1, 2, counts, (2100, 2048, 2600))
-    assert len(extra) == FRAME_BYTES_EXTRAS and extra[3] == 1
+    assert len(extra) == FRAME_LEN_EXTRAS and extra[3] == 1
     assert decode_bridge(extra)[0][0][0] == 1
-    with pytest.raises(BridgeError, match=r"0\.\.4095"):
+    with pytest.raises(FrameError, match=r"0\.\.4095"):
         encode_frame(0, 0, np.full(19, 4096))
-    with pytest.raises(BridgeError, match="shape"):
+    with pytest.raises(FrameError, match="shape"):
         encode_frame(0, 0, np.zeros(18, dtype=int))
 
 
