@@ -16,6 +16,7 @@ import pickle
 import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -159,19 +160,30 @@ class ErgodicWorker:
     multiprocessing's spawn, which re-imports the caller's main module)."""
 
     def __init__(self, limits: Any, config: Any) -> None:
+        # its stderr (solver chatter, a crash's traceback) goes to a file: quiet while it works,
+        # quoted in the error when it dies
+        self._stderr = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(
             [sys.executable, "-c", "from hapctl.loop.planning import worker_main; worker_main()"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr,
         )
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
         self._sent = 0  # history paths the process has
-        self._pool.submit(self._call, "init", (limits, config)).result()
+        try:
+            self._pool.submit(self._call, "init", (limits, config)).result()
+        except BaseException:
+            self.close()
+            raise
 
     def _call(self, kind: str, payload: Any) -> Any:
         with self._lock:
-            _send(self._proc.stdin, (kind, payload))
-            status, value = _recv(self._proc.stdout)
+            try:
+                _send(self._proc.stdin, (kind, payload))
+                status, value = _recv(self._proc.stdout)
+            except (EOFError, OSError) as exc:
+                raise RuntimeError(f"the planner process died ({self._proc.poll()}):\n"
+                                   f"{self.stderr_tail()}") from exc
         if status == "error":
             raise value
         return value
@@ -186,6 +198,13 @@ class ErgodicWorker:
         payload = (np.asarray(target, float), extent, start, start_velocity, new)
         return self._pool.submit(self._call, "solve", payload)
 
+    def stderr_tail(self, n_bytes: int = 4000) -> str:
+        """The end of what the process wrote to stderr."""
+        f = self._stderr
+        f.seek(0, os.SEEK_END)
+        f.seek(max(0, f.tell() - n_bytes))
+        return f.read().decode("utf-8", "replace")
+
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
         if self._proc.poll() is None:
@@ -195,6 +214,7 @@ class ErgodicWorker:
             except (OSError, subprocess.TimeoutExpired):
                 self._proc.kill()
                 self._proc.wait()
+        self._stderr.close()
 
     def __enter__(self) -> ErgodicWorker:
         return self

@@ -196,3 +196,20 @@ def test_plan_limits_are_configuration_and_capped_by_the_gantry(small_config, tm
     assert (lim.vmax_mm_s, lim.amax_mm_s2) == (60.0, 500.0)
     with pytest.raises(ConfigError, match="vmax_mm_s: 130 is above the gantry's 120"):
         _limits(ws, Gantry, replace(lc, vmax_mm_s=130.0))
+
+
+class _CrashOnUnpickle:
+    """Unpickling this in the planner process raises outside its request handler: the process
+    dies with a traceback on its stderr."""
+
+    def __reduce__(self):
+        import operator
+
+        return (operator.truediv, (1, 0))
+
+
+def test_a_dying_planner_process_reports_its_traceback() -> None:
+    from hapctl.loop.planning import ErgodicWorker
+
+    with pytest.raises(RuntimeError, match=r"(?s)planner process died.*ZeroDivisionError"):
+        ErgodicWorker(_CrashOnUnpickle(), None)
