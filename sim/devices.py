@@ -1,6 +1,6 @@
 """In-process lockstep devices over a `sim.world.World`: gantry, tactile stream, poses, frames.
 
-`SimRig(world)` owns the motion planner (`sim.motion.Planner`, GRBL-like) and steps it together
+`SimRig(world)` owns the motion planner (`sim.motion.LookAhead`, GRBL-like) and steps it together
 with the physics: `advance(dt_s)` runs whole physics steps, and on each one the gantry's host
 logic sends due jog segments, the planner moves the carriage, and `World.step` simulates the
 contact at the new carriage position. The devices satisfy `hapctl.devices`' protocols
@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from opt.segments import plan_segments
-from sim.motion import MotionLimits, Planner
+from sim.motion import LookAhead, MotionLimits
 
 if TYPE_CHECKING:  # pragma: no cover
     from sim.world import World
@@ -523,7 +523,7 @@ class SimRig:
         self.world = world
         gcfg = gantry or GantryConfig()
         r_tac, r_pose = (np.random.default_rng(s) for s in np.random.SeedSequence([seed, 4711]).spawn(2))
-        self.planner = Planner(gcfg.motion_limits(), world.carriage_mm())
+        self.planner = LookAhead(gcfg.motion_limits(), world.carriage_mm())
         self._t_target = world.time_s
         self._history = _History()
         self._history.add(world.time_s, *world.carriage_mm())

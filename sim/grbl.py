@@ -2,7 +2,7 @@
 
 The host writes bytes with `receive(data)`, the emulator's replies come out of `read()`, and
 `step(dt_s)` advances time: the main loop (blocked lines, dwells, homing) and the motion
-(`sim.motion.Planner`). `sim.serve` puts it on a pseudo-terminal; tests drive it directly.
+(`sim.motion.LookAhead`). `sim.serve` puts it on a pseudo-terminal; tests drive it directly.
 
 What it does as GRBL 1.1h does (documents: "Grbl v1.1 Interface", "Commands", "Jogging"):
 
@@ -44,7 +44,7 @@ What it does as GRBL 1.1h does (documents: "Grbl v1.1 Interface", "Commands", "J
   reset (ALARM:3 if it interrupts motion), `$X` unlock, `$H` homing, `$C` check mode (leaving
   it resets), `$G`, `$#`, `$I`, `$N`, `$SLP`, `$RST=`, `$` help.
 - Settings: the stock X-Carve ones (`default_settings`, GRBL's DEFAULTS_X_CARVE_500MM) unless
-  `GrblConfig.settings` overrides them; `PROJECT_SETTINGS` is the project's set-up (docs/rig.md).
+  `EmulatorConfig.settings` overrides them; `PROJECT_SETTINGS` is the project's set-up (docs/rig.md).
 - Power-up (construction, `power_on()`: the DTR reset of a port open) clears the machine
   position as GRBL's main() does, while the carriage stays where it is (`position_mm` is the
   physical carriage, `machine_position_mm` what GRBL believes); `$H` seeks the physical
@@ -81,7 +81,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.motion import MotionLimits, Planner
+from sim.motion import LookAhead, MotionLimits
 
 VERSION = "1.1h"
 BUILD_DATE = "20190830"
@@ -163,12 +163,12 @@ def default_settings(travel_mm: tuple[float, float] = (145.0, 145.0)) -> dict[in
 PROJECT_SETTINGS: dict[int, float] = {10: 3, 20: 1, 22: 1, 110: 7200.0, 111: 7200.0}  # $11: stock 0.020
 
 
-class GrblConfigError(ValueError):
+class EmulatorConfigError(ValueError):
     """Invalid emulator configuration (workspace, start position, settings)."""
 
 
 @dataclass(frozen=True)
-class GrblConfig:
+class EmulatorConfig:
     """How the emulated controller is set up (not the `$` settings a host can change)."""
 
     workspace_mm: tuple[float, float, float, float] = (0.0, 0.0, 145.0, 145.0)  # x0, y0, x1, y1, scene
@@ -182,18 +182,18 @@ class GrblConfig:
     def __post_init__(self) -> None:
         x0, y0, x1, y1 = self.workspace_mm
         if not all(math.isfinite(v) for v in self.workspace_mm) or not (x1 > x0 and y1 > y0):
-            raise GrblConfigError(f"workspace_mm must be x0 < x1, y0 < y1, got {self.workspace_mm!r}")
+            raise EmulatorConfigError(f"workspace_mm must be x0 < x1, y0 < y1, got {self.workspace_mm!r}")
         if self.start_mm is not None:
             sx, sy = self.start_mm
             if not (x0 <= sx <= x1 and y0 <= sy <= y1):
-                raise GrblConfigError(f"start_mm {self.start_mm!r} lies outside the workspace")
+                raise EmulatorConfigError(f"start_mm {self.start_mm!r} lies outside the workspace")
         if self.machine_origin not in ("workspace", "scene"):
-            raise GrblConfigError(f"machine_origin must be 'workspace' or 'scene', got {self.machine_origin!r}")
+            raise EmulatorConfigError(f"machine_origin must be 'workspace' or 'scene', got {self.machine_origin!r}")
         if not (self.eeprom_write_s >= 0 and math.isfinite(self.eeprom_write_s)):
-            raise GrblConfigError(f"eeprom_write_s must be >= 0, got {self.eeprom_write_s!r}")
+            raise EmulatorConfigError(f"eeprom_write_s must be >= 0, got {self.eeprom_write_s!r}")
         for key in self.settings:
             if key not in _SETTING_IS_INT:
-                raise GrblConfigError(f"settings: ${key} is not a GRBL 1.1 setting")
+                raise EmulatorConfigError(f"settings: ${key} is not a GRBL 1.1 setting")
 
 
 def _fmt_float(value: float, decimals: int) -> str:
@@ -242,8 +242,8 @@ class _Modal:
 class GrblEmulator:
     """The emulated controller; see the module docstring for the behaviour."""
 
-    def __init__(self, config: GrblConfig | None = None):
-        self.config = cfg = config or GrblConfig()
+    def __init__(self, config: EmulatorConfig | None = None):
+        self.config = cfg = config or EmulatorConfig()
         x0, y0, x1, y1 = cfg.workspace_mm
         self.settings = default_settings((x1 - x0, y1 - y0))
         for key, value in cfg.settings.items():
@@ -259,7 +259,7 @@ class GrblEmulator:
             self._box_lo = (x0, y0)
             default_g54 = [0.0, 0.0, 0.0]
         self._coord_offsets = [default_g54] + [[0.0, 0.0, 0.0] for _ in range(5)]  # G54..G59 (EEPROM)
-        self.planner = Planner(self._motion_limits(), self.scene_to_machine(*start))
+        self.planner = LookAhead(self._motion_limits(), self.scene_to_machine(*start))
         # physical carriage = believed machine position + slip: a power-up clears what GRBL
         # believes (sys_position = 0), the carriage stays where it is until homing finds it
         self._slip_mm = (0.0, 0.0)

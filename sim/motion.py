@@ -125,7 +125,7 @@ def junction_speed_sqr(
     return a_j * junction_deviation_mm * sin_half / (1.0 - sin_half)
 
 
-class Planner:
+class LookAhead:
     """The GRBL-like planner and step generator for an XY carriage (see the module docstring).
 
     `state` is "Idle" (no blocks, no hold), "Run" (executing) or "Hold" (a feed hold or jog
@@ -514,7 +514,7 @@ def trapezoid_time_s(length_mm: float, v_mm_s: float, a_mm_s2: float) -> float:
     return 2.0 * v / a_mm_s2 + (length_mm - d_ramp) / v
 
 
-def summary(planner: Planner) -> dict[str, Any]:
+def summary(planner: LookAhead) -> dict[str, Any]:
     """A small dict of the planner state, for logs and the virtual rig's control interface."""
     x, y = planner.position_mm
     return {

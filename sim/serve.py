@@ -71,7 +71,7 @@ import numpy as np
 
 from sim.bridge import BioTacBridge, BridgeFaults
 from sim.camstream import CameraStreamServer
-from sim.grbl import PROJECT_SETTINGS, GrblConfig, GrblEmulator
+from sim.grbl import PROJECT_SETTINGS, EmulatorConfig, GrblEmulator
 
 # The virtual X-Carve: the project's settings (homing, soft limits, 120 mm/s) with the stock
 # status mask ($10=1: no Bf:, as a fresh board reports) and a homing cycle quick enough for tests
@@ -271,7 +271,7 @@ class VirtualRig:
         scene = load_scene(cfg.scene)
         self.scene = scene
         self.world = World(scene, WorldConfig(camera=cfg.camera, **cfg.world_overrides), seed=cfg.seed)
-        self.grbl = GrblEmulator(GrblConfig(workspace_mm=scene.workspace_mm, start_mm=self.world.carriage_mm(),
+        self.grbl = GrblEmulator(EmulatorConfig(workspace_mm=scene.workspace_mm, start_mm=self.world.carriage_mm(),
                                             homing_lock=cfg.homing_lock, machine_origin=cfg.machine_origin,
                                             settings=dict(VIRTUAL_RIG_SETTINGS)))
         self._rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 8080]))

@@ -12,15 +12,15 @@ from __future__ import annotations
 import threading
 import time
 
-from sim.grbl import PROJECT_SETTINGS, GrblConfig, GrblEmulator
+from sim.grbl import PROJECT_SETTINGS, EmulatorConfig, GrblEmulator
 
 
 class EmulatedGrbl:
-    def __init__(self, config: GrblConfig | None = None, *, baud: int = 115200, **kw) -> None:
+    def __init__(self, config: EmulatorConfig | None = None, *, baud: int = 115200, **kw) -> None:
         if config is None:
             kw.setdefault("settings", dict(PROJECT_SETTINGS))
             kw.setdefault("start_mm", (50.0, 50.0))
-            config = GrblConfig(**kw)
+            config = EmulatorConfig(**kw)
         self.g = GrblEmulator(config)
         self.g.read()  # the power-up banner went out before anyone listened
         self.g.power_on()  # the DTR pulse of the port open

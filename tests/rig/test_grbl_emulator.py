@@ -12,7 +12,7 @@ import pytest
 
 import sim.grbl as emu
 from rig.grbl import protocol as P
-from sim.grbl import PROJECT_SETTINGS, GrblConfig, GrblEmulator
+from sim.grbl import PROJECT_SETTINGS, EmulatorConfig, GrblEmulator
 
 
 class Host:
@@ -60,7 +60,7 @@ class Host:
 
 
 def project(**kw) -> Host:
-    h = Host(GrblEmulator(GrblConfig(settings=dict(PROJECT_SETTINGS), start_mm=(50.0, 50.0),
+    h = Host(GrblEmulator(EmulatorConfig(settings=dict(PROJECT_SETTINGS), start_mm=(50.0, 50.0),
                                      homed_at_start=True, **kw)))
     h.run(0.001)
     return h
@@ -110,7 +110,7 @@ def test_every_reply_of_a_session_parses() -> None:
 
 def test_stock_x_carve_defaults() -> None:
     # defaults.h DEFAULTS_X_CARVE_500MM
-    h = Host(GrblEmulator(GrblConfig(start_mm=(50.0, 50.0))))
+    h = Host(GrblEmulator(EmulatorConfig(start_mm=(50.0, 50.0))))
     h.run(0.001)
     s = {r.number: r.value for r in h.command("$$") if isinstance(r, P.Setting)}
     assert s[10] == 1 and s[11] == 0.020 and s[20] == 0 and s[21] == 0 and s[22] == 0
@@ -122,7 +122,7 @@ def test_stock_x_carve_defaults() -> None:
 
 def test_power_up_clears_the_machine_position_and_homing_finds_it() -> None:
     # main.c:47 clears sys_position at power-up; main.c:66 HOMING_INIT_LOCK -> Alarm with $22=1
-    g = GrblEmulator(GrblConfig(settings=dict(PROJECT_SETTINGS), start_mm=(60.0, 40.0)))
+    g = GrblEmulator(EmulatorConfig(settings=dict(PROJECT_SETTINGS), start_mm=(60.0, 40.0)))
     h = Host(g)
     h.run(0.001)
     assert any(isinstance(r, P.Message) and "unlock" in r.text for r in h.replies)
@@ -243,7 +243,7 @@ def test_jog_error_codes(line: str, code: int) -> None:
 
 def test_soft_limits_compare_in_float32() -> None:
     # system.c:342: float32 target against -max_travel, no tolerance; 99.8 + 0.3 rounds up
-    h = Host(GrblEmulator(GrblConfig(workspace_mm=(0.0, 0.0, 100.1, 100.1), start_mm=(50.0, 50.0),
+    h = Host(GrblEmulator(EmulatorConfig(workspace_mm=(0.0, 0.0, 100.1, 100.1), start_mm=(50.0, 50.0),
                                      settings=dict(PROJECT_SETTINGS), homed_at_start=True)))
     h.run(0.001)
     assert np.float32(99.8) + np.float32(0.3) > np.float32(100.1)

@@ -20,8 +20,7 @@ from rig.grbl import (
     GrblProtocolError,
     PathError,
 )
-from sim.grbl import PROJECT_SETTINGS
-from sim.grbl import GrblConfig as EmuConfig
+from sim.grbl import PROJECT_SETTINGS, EmulatorConfig
 from tests.rig.emulated import EmulatedGrbl
 from tests.rig.polling import wait_for
 
@@ -308,7 +307,7 @@ def test_an_unexpected_reset_sends_nothing_more(rig) -> None:
 
 def test_the_workspace_edge_never_gives_error_15() -> None:
     # travel 100.1 with a work offset of -0.3: X 99.8 at the edge is 100.100006 in float32
-    emu = EmulatedGrbl(EmuConfig(workspace_mm=(0.0, 0.0, 100.1, 100.1), start_mm=(50.0, 50.0),
+    emu = EmulatedGrbl(EmulatorConfig(workspace_mm=(0.0, 0.0, 100.1, 100.1), start_mm=(50.0, 50.0),
                                  settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0}))
     g = open_driver(emu)
     g.command("G10L2P1X0.3Y0")  # stored like GRBL's EEPROM: the next connection sees it

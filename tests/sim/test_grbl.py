@@ -12,8 +12,8 @@ from sim.grbl import (
     BANNER,
     PROJECT_SETTINGS,
     RX_BUFFER_BYTES,
-    GrblConfig,
-    GrblConfigError,
+    EmulatorConfig,
+    EmulatorConfigError,
     GrblEmulator,
 )
 
@@ -67,13 +67,13 @@ class Host:
 
 @pytest.fixture
 def host() -> Host:
-    h = Host(GrblEmulator(GrblConfig(settings=PROJECT_SETTINGS, homed_at_start=True, start_mm=(50.0, 50.0))))
+    h = Host(GrblEmulator(EmulatorConfig(settings=PROJECT_SETTINGS, homed_at_start=True, start_mm=(50.0, 50.0))))
     assert h.lines() == ["", "Grbl 1.1h ['$' for help]"]
     return h
 
 
 def test_banner_and_homing_lock() -> None:
-    g = GrblEmulator(GrblConfig(settings=PROJECT_SETTINGS))  # $22=1: power-up in alarm, as GRBL's HOMING_INIT_LOCK
+    g = GrblEmulator(EmulatorConfig(settings=PROJECT_SETTINGS))  # $22=1: power-up in alarm, as GRBL's HOMING_INIT_LOCK
     h = Host(g)
     assert g.read() == BANNER + b"[MSG:'$H'|'$X' to unlock]\r\n"
     assert h.status()["state"] == "Alarm"
@@ -138,7 +138,7 @@ def test_setting_writes_and_their_errors(host: Host) -> None:
 
 
 def test_settings_write_loses_bytes_sent_meanwhile() -> None:
-    g = GrblEmulator(GrblConfig(settings=PROJECT_SETTINGS, homed_at_start=True, eeprom_write_s=0.05))
+    g = GrblEmulator(EmulatorConfig(settings=PROJECT_SETTINGS, homed_at_start=True, eeprom_write_s=0.05))
     h = Host(g)
     h.lines()
     h.send("$24=100\n$25=500\n")  # streamed without waiting: the second line is lost
@@ -427,17 +427,17 @@ def test_overrides_change_feed_and_are_reported(host: Host) -> None:
 
 
 def test_bad_config_is_named() -> None:
-    with pytest.raises(GrblConfigError, match="workspace_mm"):
-        GrblConfig(workspace_mm=(0, 0, -1, 10))
-    with pytest.raises(GrblConfigError, match="start_mm"):
-        GrblConfig(start_mm=(500.0, 0.0))
-    with pytest.raises(GrblConfigError, match=r"\$999"):
-        GrblConfig(settings={999: 1.0})
+    with pytest.raises(EmulatorConfigError, match="workspace_mm"):
+        EmulatorConfig(workspace_mm=(0, 0, -1, 10))
+    with pytest.raises(EmulatorConfigError, match="start_mm"):
+        EmulatorConfig(start_mm=(500.0, 0.0))
+    with pytest.raises(EmulatorConfigError, match=r"\$999"):
+        EmulatorConfig(settings={999: 1.0})
 
 
 def test_machine_and_work_coordinates() -> None:
     # A token workspace at 7.5..137.5 mm: machine zero at its corner, G54 puts WPos on the scene.
-    g = GrblEmulator(GrblConfig(workspace_mm=(7.5, 7.5, 137.5, 137.5), start_mm=(72.5, 72.5), settings=PROJECT_SETTINGS, homed_at_start=True))
+    g = GrblEmulator(EmulatorConfig(workspace_mm=(7.5, 7.5, 137.5, 137.5), start_mm=(72.5, 72.5), settings=PROJECT_SETTINGS, homed_at_start=True))
     h = Host(g)
     h.lines()
     h.send("?")
@@ -471,7 +471,7 @@ def test_machine_and_work_coordinates() -> None:
 
 
 def test_scene_machine_origin() -> None:
-    g = GrblEmulator(GrblConfig(workspace_mm=(7.5, 7.5, 137.5, 137.5), start_mm=(72.5, 72.5),
+    g = GrblEmulator(EmulatorConfig(workspace_mm=(7.5, 7.5, 137.5, 137.5), start_mm=(72.5, 72.5),
                                 settings=PROJECT_SETTINGS, homed_at_start=True, machine_origin="scene"))
     h = Host(g)
     h.lines()

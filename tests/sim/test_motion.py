@@ -10,16 +10,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim.motion import (
+    LookAhead,
     MotionError,
     MotionLimits,
-    Planner,
     PlannerFull,
     junction_speed_sqr,
     trapezoid_time_s,
 )
 
 
-def run(p: Planner, dt: float = 0.001, max_s: float = 60.0) -> list[tuple[float, float, float, float, float]]:
+def run(p: LookAhead, dt: float = 0.001, max_s: float = 60.0) -> list[tuple[float, float, float, float, float]]:
     """Step until idle; rows (t, x, y, vx, vy) after each step."""
     rows = []
     t = 0.0
@@ -36,7 +36,7 @@ def run(p: Planner, dt: float = 0.001, max_s: float = 60.0) -> list[tuple[float,
 def test_single_move_known_answer() -> None:
     # 100 mm at 120 mm/s, 500 mm/s^2: 0.24 s up, 0.24 s down (28.8 mm), 71.2 mm cruise.
     assert trapezoid_time_s(100, 120, 500) == pytest.approx(0.48 + 71.2 / 120)
-    p = Planner()
+    p = LookAhead()
     p.queue_line(100, 0, 7200)
     rows = run(p, dt=0.0005)
     assert rows[-1][0] == pytest.approx(trapezoid_time_s(100, 120, 500), abs=0.001)
@@ -47,7 +47,7 @@ def test_single_move_known_answer() -> None:
 
 def test_short_move_is_triangular() -> None:
     # 10 mm < 28.8 mm: never reaches 120 mm/s; peak sqrt(a * L) = sqrt(5000).
-    p = Planner()
+    p = LookAhead()
     p.queue_line(0, 10, 7200)
     rows = run(p)
     assert max(abs(r[4]) for r in rows) == pytest.approx(math.sqrt(500 * 10), abs=500 * 0.001)
@@ -55,7 +55,7 @@ def test_short_move_is_triangular() -> None:
 
 
 def test_feed_below_limit_is_respected() -> None:
-    p = Planner()
+    p = LookAhead()
     p.queue_line(30, 0, 600)  # 10 mm/s
     rows = run(p)
     assert max(r[3] for r in rows) == pytest.approx(10.0)
@@ -63,7 +63,7 @@ def test_feed_below_limit_is_respected() -> None:
 
 def test_diagonal_uses_both_axes_at_their_limits() -> None:
     # Along 45 degrees each axis may run at 120 mm/s: the path speed is 120 * sqrt(2).
-    p = Planner()
+    p = LookAhead()
     p.queue_line(100, 100, 100000)
     rows = run(p)
     assert max(r[3] for r in rows) == pytest.approx(120.0)
@@ -72,7 +72,7 @@ def test_diagonal_uses_both_axes_at_their_limits() -> None:
 
 def test_per_axis_limits_differ() -> None:
     lim = MotionLimits(vmax_mm_s=(120.0, 30.0), amax_mm_s2=(500.0, 100.0))
-    p = Planner(lim)
+    p = LookAhead(lim)
     p.queue_line(40, 40, 100000)  # y limits: 30 mm/s and 100 mm/s^2 along y
     rows = run(p)
     assert max(r[4] for r in rows) == pytest.approx(30.0)
@@ -96,7 +96,7 @@ def test_junction_deviation_known_answers() -> None:
 
 
 def test_corner_speed_equals_junction_limit() -> None:
-    p = Planner()
+    p = LookAhead()
     p.queue_line(50, 0, 7200)
     p.queue_line(50, 50, 7200)
     rows = run(p, dt=0.0002)
@@ -109,7 +109,7 @@ def test_corner_speed_equals_junction_limit() -> None:
 
 def test_many_short_collinear_segments_match_one_move() -> None:
     # Streaming 2 mm segments (as jogs) keeps the planner full: the timing equals one long move.
-    p = Planner()
+    p = LookAhead()
     targets = [2.0 * i for i in range(1, 51)]
     t = 0.0
     while targets or p.state != "Idle":
@@ -123,7 +123,7 @@ def test_many_short_collinear_segments_match_one_move() -> None:
 def test_short_buffer_limits_speed() -> None:
     # With 15 blocks of 0.5 mm queued the machine must be able to stop within 7.5 mm:
     # v <= sqrt(2 a d) = sqrt(7500) < 120 mm/s (GRBL's "always plan to stop").
-    p = Planner()
+    p = LookAhead()
     targets = [0.5 * i for i in range(1, 400)]
     vmax = 0.0
     while targets or p.state != "Idle":
@@ -137,7 +137,7 @@ def test_short_buffer_limits_speed() -> None:
 
 def test_step_size_does_not_change_the_motion() -> None:
     def positions(dt: float) -> list[tuple[float, float]]:
-        p = Planner()
+        p = LookAhead()
         for x, y in [(40, 0), (40, 30), (10, 45), (0, 0)]:
             p.queue_line(x, y, 6000)
         out = []
@@ -153,7 +153,7 @@ def test_step_size_does_not_change_the_motion() -> None:
 
 
 def test_full_buffer_and_free_blocks() -> None:
-    p = Planner()
+    p = LookAhead()
     assert p.free_blocks == 15
     for i in range(15):
         assert p.queue_line(i + 1.0, 0, 600)
@@ -165,13 +165,13 @@ def test_full_buffer_and_free_blocks() -> None:
 
 
 def test_zero_length_line_plans_nothing() -> None:
-    p = Planner(position_mm=(5.0, 5.0))
+    p = LookAhead(position_mm=(5.0, 5.0))
     assert p.queue_line(5.0, 5.0, 600) is False
     assert p.state == "Idle" and p.free_blocks == 15
 
 
 def test_jog_cancel_stops_within_deceleration_distance() -> None:
-    p = Planner()
+    p = LookAhead()
     for i in range(1, 16):
         p.queue_line(10.0 * i, 0, 7200)
     for _ in range(500):
@@ -193,13 +193,13 @@ def test_jog_cancel_stops_within_deceleration_distance() -> None:
 
 
 def test_cancel_when_idle_is_ignored() -> None:
-    p = Planner()
+    p = LookAhead()
     p.cancel()
     assert p.state == "Idle"
 
 
 def test_feed_hold_and_resume_complete_the_path() -> None:
-    p = Planner()
+    p = LookAhead()
     p.queue_line(60, 0, 7200)
     p.queue_line(60, 60, 7200)
     for _ in range(300):
@@ -223,7 +223,7 @@ def test_feed_hold_and_resume_complete_the_path() -> None:
 
 def test_hold_carries_across_block_ends() -> None:
     # Hold at full speed with 1 mm blocks left: the stop lies several blocks further on.
-    p = Planner()
+    p = LookAhead()
     p.queue_line(50, 0, 7200)
     for i in range(1, 14):
         p.queue_line(50.0 + i, 0, 7200)
@@ -237,7 +237,7 @@ def test_hold_carries_across_block_ends() -> None:
 
 
 def test_abort_stops_at_once() -> None:
-    p = Planner()
+    p = LookAhead()
     p.queue_line(100, 0, 7200)
     for _ in range(300):
         p.step(0.001)
@@ -247,7 +247,7 @@ def test_abort_stops_at_once() -> None:
 
 
 def test_feed_override_scales_feed_blocks_not_jogs() -> None:
-    p = Planner()
+    p = LookAhead()
     p.queue_line(100, 0, 3000, kind="feed")  # 50 mm/s
     p.set_overrides(feed_pct=50)
     rows = run(p)
@@ -264,7 +264,7 @@ def test_bad_limits_are_named() -> None:
         MotionLimits(amax_mm_s2=(0.0, 500.0))
     with pytest.raises(MotionError, match="planner_blocks"):
         MotionLimits(planner_blocks=0)
-    p = Planner()
+    p = LookAhead()
     with pytest.raises(MotionError, match="finite"):
         p.queue_line(float("nan"), 0, 100)
     with pytest.raises(MotionError, match="feed"):
@@ -285,7 +285,7 @@ points = st.lists(
 def test_limits_hold_on_random_paths(pts: list[tuple[float, float]], feed: float) -> None:
     """Property: per-axis speed within vmax always; per-axis acceleration within amax inside
     blocks; the path ends at the last target and stays on the polyline."""
-    p = Planner()
+    p = LookAhead()
     for x, y in pts:
         p.queue_line(x, y, feed)
     dt = 0.002
