@@ -26,6 +26,7 @@ from hapctl.cli import (
 
 app = typer.Typer(
     name="hapctl",
+    rich_markup_mode=None,  # help text is plain: "[loop]" names a TOML table, not a style
     help="Active haptic exploration: plan, simulate, deploy and report.",
     no_args_is_help=True,
     add_completion=False,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-app = typer.Typer(help="Configuration: show the effective configuration.", no_args_is_help=True)
+app = typer.Typer(rich_markup_mode=None, help="Configuration: show the effective configuration.", no_args_is_help=True)
 
 
 @app.command("show")

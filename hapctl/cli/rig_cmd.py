@@ -17,7 +17,7 @@ from hapctl.cli.common import parse_floats, print_json
 from hapctl.errors import ConfigError, DataError
 from hapctl.loop.config import STRATEGIES
 
-app = typer.Typer(help="The physical rig: check, calibrate, follow, run.", no_args_is_help=True)
+app = typer.Typer(rich_markup_mode=None, help="The physical rig: check, calibrate, follow, run.", no_args_is_help=True)
 
 EXIT_FAULT = 1
 
@@ -110,11 +110,11 @@ def check(
         raise ConfigError(f"--seconds: expected 0.2..600, got {seconds}")
     rows = []
     if gantry:
-        rows.append(session.check_gantry(gantry))
+        rows.append(session.probe_gantry(gantry))
     if biotac:
-        rows.append(session.check_biotac(biotac, seconds, biotac_baud))
+        rows.append(session.probe_biotac(biotac, seconds, biotac_baud))
     if camera:
-        rows.append(session.check_camera(camera, seconds))
+        rows.append(session.probe_camera(camera, seconds))
     ok = all(r["ok"] for r in rows)
     _print_check(rows)
     for r in rows:

@@ -9,7 +9,7 @@ import typer
 from hapctl.cli.common import print_json
 from hapctl.errors import ConfigError
 
-app = typer.Typer(help="Built-in and file tactile scenes.", no_args_is_help=True)
+app = typer.Typer(rich_markup_mode=None, help="Built-in and file tactile scenes.", no_args_is_help=True)
 
 
 def _load(spec: str):

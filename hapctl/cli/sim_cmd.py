@@ -8,7 +8,7 @@ import typer
 
 from hapctl.loop.config import STRATEGIES
 
-app = typer.Typer(help="Simulator: run a simulated exploration, serve a virtual rig.", no_args_is_help=True)
+app = typer.Typer(rich_markup_mode=None, help="Simulator: run a simulated exploration, serve a virtual rig.", no_args_is_help=True)
 
 
 @app.command("serve")
