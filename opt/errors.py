@@ -18,3 +18,7 @@ class LimitsError(OptError, ValueError):
 class InfeasibleError(OptError, ValueError):
     """The request cannot be met under the limits (start outside the workspace, an end state
     that cannot be reached in the horizon, a path length that cannot be run in the time)."""
+
+
+class TrajectoryFileError(OptError, ValueError):
+    """A trajectory CSV is missing, malformed or not a trajectory (names the line or column)."""

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from opt.errors import TrajectoryFileError
 
 CSV_HEADER = ("t_s", "x_mm", "y_mm", "vx_mm_s", "vy_mm_s")
 
@@ -61,21 +64,48 @@ class Trajectory:
 
 
 def read_csv(path: str | Path) -> Trajectory:
-    """Read a trajectory CSV with at least ``t_s,x_mm,y_mm`` (velocities by finite differences
-    when absent; accelerations always by finite differences)."""
-    with Path(path).open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    if not rows:
-        raise ValueError(f"{path}: no rows")
+    """Read a trajectory CSV with at least ``t_s,x_mm,y_mm`` (as `write_csv` and `hapctl plan`
+    write it; `#` lines are comments). Velocities by finite differences when absent,
+    accelerations always. TrajectoryFileError names the file and line: missing, unreadable,
+    empty, a missing column, a non-number, NaN/inf, fewer than two rows, times not increasing."""
+    p = Path(path)
     try:
-        t = np.array([float(r["t_s"]) for r in rows])
-        x = np.array([float(r["x_mm"]) for r in rows])
-        y = np.array([float(r["y_mm"]) for r in rows])
-    except KeyError as exc:
-        raise ValueError(f"{path}: missing column {exc}") from exc
-    if "vx_mm_s" in rows[0] and "vy_mm_s" in rows[0]:
-        vx = np.array([float(r["vx_mm_s"]) for r in rows])
-        vy = np.array([float(r["vy_mm_s"]) for r in rows])
+        with p.open(newline="") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise TrajectoryFileError(f"trajectory file not found: {p}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TrajectoryFileError(f"{p}: cannot read: {exc}") from None
+    numbered = [(k, r) for k, r in enumerate(rows, start=1) if r and not r[0].lstrip().startswith("#")]
+    if not numbered:
+        raise TrajectoryFileError(f"{p}: empty file")
+    header = [h.strip() for h in numbered[0][1]]
+    missing = [c for c in CSV_HEADER[:3] if c not in header]
+    if missing:
+        raise TrajectoryFileError(f"{p}: header lacks column(s) {', '.join(missing)} (got {','.join(header)})")
+    cols = [c for c in CSV_HEADER if c in header]
+    if len(cols) == 4:  # one velocity without the other: differences for both
+        cols = cols[:3]
+    idx = [header.index(c) for c in cols]
+    data = []
+    for k, r in numbered[1:]:
+        try:
+            vals = [float(r[i]) for i in idx]
+        except (ValueError, IndexError):
+            raise TrajectoryFileError(f"{p}: line {k}: expected numbers in {','.join(cols)}") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise TrajectoryFileError(f"{p}: line {k}: NaN or infinite value")
+        data.append(vals)
+    if len(data) < 2:
+        raise TrajectoryFileError(f"{p}: a trajectory needs at least two rows")
+    a = np.array(data)
+    t, x, y = a[:, 0], a[:, 1], a[:, 2]
+    dt = np.diff(t)
+    if not np.all(dt > 0):
+        k = numbered[int(np.argmax(~(dt > 0))) + 2][0]
+        raise TrajectoryFileError(f"{p}: line {k}: t_s does not increase")
+    if a.shape[1] == 5:
+        vx, vy = a[:, 3], a[:, 4]
     else:
         vx, vy = np.gradient(x, t), np.gradient(y, t)
     return Trajectory(t, x, y, vx, vy, np.gradient(vx, t), np.gradient(vy, t))

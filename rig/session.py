@@ -16,55 +16,19 @@ from typing import Any
 
 import numpy as np
 
+from opt.errors import TrajectoryFileError
+from opt.trajectory import read_csv
 from rig.grbl import Grbl, GrblConfig, GrblStatus
 from rig.grbl.errors import GrblConfigError, GrblFault
 
 log = logging.getLogger(__name__)
 
 
-class TrajectoryFileError(ValueError):
-    """A trajectory CSV is missing, malformed or physically impossible (names the row/column)."""
-
-
-TRAJ_COLUMNS = ("t_s", "x_mm", "y_mm")
-
-
 def load_trajectory_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read the CSV `hapctl plan` writes (header `t_s,x_mm,y_mm,vx_mm_s,vy_mm_s`; only the
-    first three are needed). Times must increase; values must be finite."""
-    p = Path(path)
-    try:
-        with p.open(newline="") as fh:
-            rows = list(csv.reader(fh))
-    except FileNotFoundError:
-        raise TrajectoryFileError(f"trajectory file not found: {p}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TrajectoryFileError(f"{p}: cannot read: {exc}") from None
-    rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
-    if not rows:
-        raise TrajectoryFileError(f"{p}: empty file")
-    header = [h.strip() for h in rows[0]]
-    missing = [c for c in TRAJ_COLUMNS if c not in header]
-    if missing:
-        raise TrajectoryFileError(f"{p}: header lacks column(s) {', '.join(missing)} (got {','.join(header)})")
-    idx = [header.index(c) for c in TRAJ_COLUMNS]
-    data = []
-    for k, r in enumerate(rows[1:], start=2):
-        try:
-            vals = [float(r[i]) for i in idx]
-        except (ValueError, IndexError):
-            raise TrajectoryFileError(f"{p}: line {k}: expected numbers in {','.join(TRAJ_COLUMNS)}") from None
-        if not all(math.isfinite(v) for v in vals):
-            raise TrajectoryFileError(f"{p}: line {k}: NaN or infinite value")
-        data.append(vals)
-    if len(data) < 2:
-        raise TrajectoryFileError(f"{p}: a trajectory needs at least two rows")
-    a = np.array(data)
-    dt = np.diff(a[:, 0])
-    if not np.all(dt > 0):
-        k = int(np.argmax(~(dt > 0))) + 3
-        raise TrajectoryFileError(f"{p}: line {k}: t_s does not increase")
-    return a[:, 0] - a[0, 0], a[:, 1], a[:, 2]
+    """The t (from 0), x, y of a trajectory CSV (`opt.trajectory.read_csv`, which checks it and
+    raises TrajectoryFileError naming the line)."""
+    tr = read_csv(path)
+    return tr.t - tr.t[0], tr.x, tr.y
 
 
 def gantry_summary(g: Grbl) -> dict[str, Any]:
@@ -93,7 +57,7 @@ def gantry_summary(g: Grbl) -> dict[str, Any]:
     }
 
 
-def check_gantry(port: str, config: GrblConfig | None = None) -> dict[str, Any]:
+def probe_gantry(port: str, config: GrblConfig | None = None) -> dict[str, Any]:
     """Open the gantry, read its firmware and settings, judge it."""
     out: dict[str, Any] = {"device": "gantry", "ok": False, "reasons": []}
     try:
@@ -115,7 +79,7 @@ def check_gantry(port: str, config: GrblConfig | None = None) -> dict[str, Any]:
     return out
 
 
-def check_biotac(port: str, seconds: float = 2.0, baudrate: int = 1_000_000,
+def probe_biotac(port: str, seconds: float = 2.0, baudrate: int = 1_000_000,
                  expected_hz: float = 100.0) -> dict[str, Any]:
     """Read the bridge for `seconds`: frame rate, CRC failures, gaps, rest values, health."""
     from rig.biotac import BiotacReader, BridgeError, electrode_health
@@ -162,7 +126,7 @@ def check_biotac(port: str, seconds: float = 2.0, baudrate: int = 1_000_000,
     return out
 
 
-def check_camera(source: str, seconds: float = 2.0) -> dict[str, Any]:
+def probe_camera(source: str, seconds: float = 2.0) -> dict[str, Any]:
     """Grab frames for `seconds`: resolution, frame rate, drops, the tags seen."""
     from rig.apriltag import TagDetector
     from rig.camera import Camera, CameraError
@@ -373,11 +337,11 @@ def config_with(base: GrblConfig | None = None, **changes: Any) -> GrblConfig:
 __all__ = [
     "GrblFault",
     "TrajectoryFileError",
-    "check_biotac",
-    "check_camera",
-    "check_gantry",
     "config_with",
     "load_trajectory_csv",
+    "probe_biotac",
+    "probe_camera",
+    "probe_gantry",
     "run_calibration",
     "run_follow",
     "write_records",
