@@ -81,7 +81,7 @@ def test_target_and_path_checks_name_the_point_at_fault() -> None:
     check_path(lim, cfg, (10.0, 10.0), t, x, 10.0 + np.where(t > 0.45, 10.4, 0.0))  # within 5 %
     with pytest.raises(PathError, match=r"t\[3\]=0\.3"):
         check_path(lim, cfg, (10.0, 10.0), np.r_[t[:4], t[3:10]], x, y)
-    with pytest.raises(PathError, match="1.41 mm away"):
+    with pytest.raises(PathError, match=r"1\.41 mm away"):
         check_path(lim, cfg, (9.0, 9.0), t, x, y)
     with pytest.raises(PathError, match="two points"):
         check_path(lim, cfg, (10.0, 10.0), t[:1], x[:1], y[:1])
