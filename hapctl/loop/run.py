@@ -203,6 +203,10 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
 
     wall0 = time.perf_counter()
     lc = cfg.loop
+    if getattr(cfg.sim, "camera", False):
+        raise ConfigError("[sim] camera = true: lockstep runs take the camera's tag poses, not "
+                          "rendered frames (run the frames through the tracker with `hapctl sim "
+                          "serve` and `hapctl rig run`); remove the setting")
     scene = _load_scene(load_scene, scene_spec)
     workspace = tuple(float(v) for v in scene.workspace_mm)
     cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace))

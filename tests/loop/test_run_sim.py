@@ -145,6 +145,15 @@ def test_bad_config_field_is_named(tmp_path, capsys) -> None:
     assert code == 2 and "loop.budgte_mm" in err
 
 
+def test_the_camera_setting_is_refused_in_one_line(tmp_path, capsys) -> None:
+    cfg = tmp_path / "camera.toml"
+    cfg.write_text("[sim]\ncamera = true\n")
+    code = main(["sim", "run", "--out", str(tmp_path / "r"), "--no-report", "--config", str(cfg)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: [sim] camera = true"), err
+    assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
 def test_a_time_budget_ends_the_run_at_equal_time(small_config, tmp_path) -> None:
     """Equal time: with `budget_s` the run stops when its episodes have run that long (the
     last plan cut in time), whatever path that took; the path budget is not reached."""
