@@ -25,19 +25,3 @@ class CheckpointError(HapctlError, ValueError):
 
 class TrainingDiverged(HapctlError, RuntimeError):
     """Training produced a non-finite loss; the last good checkpoint is kept."""
-
-
-class MissingExtra(HapctlError, ImportError):
-    """An optional dependency is not installed; the message names the extra to install."""
-
-
-def require(module: str, extra: str):
-    """Import `module`, or raise MissingExtra naming `pip install 'hapctl[extra]'`."""
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise MissingExtra(
-            f"{module} is not installed; install it with: pip install 'hapctl[{extra}]'"
-        ) from exc

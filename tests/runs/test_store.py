@@ -104,7 +104,8 @@ def test_mcap_package_reads_closed_file_and_schemas_validate(small_run: Path) ->
         assert all(ch.message_encoding == "json" for ch in topics.values())
         assert all(summary.schemas[ch.schema_id].encoding == "jsonschema" for ch in topics.values())
         messages = list(reader.iter_messages())
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema
+
     for schema, _channel, message in messages:
         jsonschema.validate(json.loads(message.data), json.loads(schema.data))
         assert message.log_time == message.publish_time
