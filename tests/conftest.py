@@ -11,6 +11,7 @@ import pytest
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+TEST_DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture
@@ -35,7 +36,14 @@ def _seed_everything():
 
 @pytest.fixture
 def shared_dir() -> Path:
-    """../shared beside the project (the planning yardstick, reference data); skip when absent."""
+    """../shared beside the project, for the one test that runs its yardstick program (which the
+    project does not copy); skip when absent. Everything else the tests need is in tests/data."""
     if not SHARED.is_dir():
         pytest.skip("../shared is not present")
     return SHARED
+
+
+@pytest.fixture
+def test_data() -> Path:
+    """tests/data: the benchmark targets and the electrode table, shipped with the project."""
+    return TEST_DATA

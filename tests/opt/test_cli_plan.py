@@ -104,8 +104,9 @@ def test_bad_input_is_one_clear_error(tmp_path, target_npy, capsys) -> None:
 
 
 @pytest.mark.slow
-def test_bench_plan_json(shared_dir, tmp_path, capsys) -> None:
-    rc = main(["bench", "plan", "--target", "ring", "--repeats", "1", "--out", str(tmp_path), "--json"])
+def test_bench_plan_json(test_data, tmp_path, capsys) -> None:
+    rc = main(["bench", "plan", "--target", "ring", "--targets", str(test_data / "bench"), "--repeats", "1",
+               "--out", str(tmp_path), "--json"])
     assert rc == 0
     s = _summary(capsys)
     ring = s["targets"]["ring"]

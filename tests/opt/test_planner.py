@@ -183,12 +183,12 @@ def test_standard_problem_on_unseen_targets_beats_baselines() -> None:
 
 
 @pytest.mark.slow
-def test_standard_problem_meets_the_benchmark_quality(shared_dir) -> None:
+def test_standard_problem_meets_the_benchmark_quality(test_data) -> None:
     """The three yardstick targets with the defaults: the issue's quality bars (not timing)."""
     best = {"blobs": (0.028, 0.103e-6), "ring": (0.200, 0.034e-6), "edges": (0.220, 0.072e-6)}
     planner = Planner()
     for name, (kl_ref, erg_ref) in best.items():
-        target = TargetGrid(np.load(shared_dir / "bench" / f"target_{name}.npy"))
+        target = TargetGrid(np.load(test_data / "bench" / f"target_{name}.npy"))
         res = planner.solve(target, (72.5, 72.5))
         fig = evaluate(target, res.t, res.x, res.y)
         assert fig["kl_sigma5"] <= 1.1 * kl_ref, name

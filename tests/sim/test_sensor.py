@@ -22,8 +22,8 @@ def _slide(scene: str, x0: float, y0: float, x1: float, y1: float, speed: float 
         return w.poll_tactile()[3:]  # from rest to speed: friction sets in
 
 
-def test_electrode_table_matches_the_shared_data(shared_dir) -> None:
-    with (shared_dir / "data" / "biotac_electrodes.csv").open() as fh:
+def test_electrode_table_matches_the_shared_data(test_data) -> None:
+    with (test_data / "biotac_electrodes.csv").open() as fh:
         rows = [r for r in csv.reader(line for line in fh if not line.startswith("#"))][1:]
     table = np.array([[float(v) for v in r[1:]] for r in rows])
     assert table.shape == (19, 6)
