@@ -53,3 +53,10 @@ def test_top_level_import_is_light(package: str) -> None:
 @pytest.mark.parametrize("module", ["hapctl/loop/engine.py", "hapctl/loop/run.py"])
 def test_the_simulated_loop_does_not_import_rig(module: str) -> None:
     assert "rig" not in _imports(ROOT / module), f"{module} imports rig (the loop runs without it)"
+
+
+def test_no_test_skips_by_a_missing_import() -> None:
+    """Our packages and declared dependencies are imported plainly: a missing one is a failure."""
+    bad = [str(p.relative_to(ROOT)) for p in sorted((ROOT / "tests").rglob("*.py"))
+           if "importorskip(" in p.read_text() and p.name != "test_layout.py"]
+    assert not bad, f"pytest.importorskip in {bad}"

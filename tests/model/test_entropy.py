@@ -161,7 +161,8 @@ def test_target_floor_is_met_exactly_when_binding() -> None:
     assert t.sum() == pytest.approx(1.0)
     assert t[low].sum() == pytest.approx(0.05)
     assert t.min() > 0
-    assert np.all(np.diff(np.sort(t.ravel())) >= 0)
+    order = np.argsort(h.ravel(), kind="stable")  # the target ranks cells as the entropy does
+    assert np.all(np.diff(t.ravel()[order]) >= 0)
     # known answer: 70 low cells share 5 %, 30 high cells 95 %
     np.testing.assert_allclose(t[3:], 0.05 / 70)
     np.testing.assert_allclose(t[:3], 0.95 / 30)

@@ -91,7 +91,9 @@ def test_plan_segments_known_answer() -> None:
     t = np.array([0.0, 0.5, 1.5, 2.0])
     segs = plan_segments(t, np.array([0.0, 10.0, 10.0, 20.0]), np.zeros(4), 0.05)
     assert all(abs(s[3]) < 1e-12 for s in segs)
-    assert math.fsum(math.hypot(1, 0) * 0 + 1 for _ in segs) == len(segs)
+    ends_xy = np.array([(0.0, 0.0)] + [(s[2], s[3]) for s in segs])
+    assert np.hypot(*np.diff(ends_xy, axis=0).T).sum() == pytest.approx(20.0)  # the path, once
+    assert [s[4] for s in segs if s[1] - s[0] < 0.06] == pytest.approx([1200.0] * (len(segs) - 1))
     ends = [s[2] for s in segs]
     assert ends == sorted(ends) and ends[-1] == pytest.approx(20.0)
     jump = [s for s in segs if s[1] - s[0] > 0.06]

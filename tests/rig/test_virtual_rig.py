@@ -23,12 +23,7 @@ from hapctl.cli import main
 ROOT = Path(__file__).resolve().parents[2]
 HAPCTL = Path(sys.executable).parent / "hapctl"
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.pty,
-    pytest.mark.skipif(not (ROOT / "sim" / "serve.py").exists(),
-                       reason="sim/serve.py (hapctl sim serve, issue 4) does not exist yet"),
-]
+pytestmark = [pytest.mark.slow, pytest.mark.pty]
 
 
 @pytest.fixture(scope="module")
@@ -120,10 +115,7 @@ def test_follow_tracks_a_planned_path(serve, tmp_path, capsys) -> None:
 
 def test_an_alarm_mid_path_stops_with_a_typed_error(serve, tmp_path, capsys) -> None:
     """Last in this module: the alarm leaves the virtual machine needing a reset."""
-    control = serve.get("control")
-    if not control:
-        pytest.skip("this sim serve has no control interface")
-    host, port = control.removeprefix("tcp://").rsplit(":", 1)
+    host, port = serve["control"].removeprefix("tcp://").rsplit(":", 1)
 
     def raise_alarm() -> None:
         time.sleep(3.0)

@@ -19,8 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-
-serial = pytest.importorskip("serial")
+import serial
 
 pytestmark = pytest.mark.pty
 
@@ -504,7 +503,7 @@ def test_rig_drivers_run_unmodified(vrig: VirtualRigClient) -> None:
     """rig's GRBL driver, BioTac reader and camera client against the virtual rig."""
     import numpy as np
 
-    rig_grbl = pytest.importorskip("rig.grbl")
+    import rig.grbl as rig_grbl
     from rig.biotac import BiotacReader
     from rig.camera import Camera
 
