@@ -16,7 +16,7 @@ from hapctl.cli import (
     common,
     config_cmd,
     demo,
-    demo_run,
+    model_demo,
     plan,
     report,
     rig_cmd,
@@ -32,8 +32,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-app.command("demo")(demo_run.demo)
-app.command("model-demo")(demo.demo)
+app.command("demo")(demo.demo)
+app.command("model-demo")(model_demo.demo)
 app.command("plan")(plan.plan)
 app.command("report")(report.report)
 app.add_typer(bench.app, name="bench")
