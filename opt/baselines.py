@@ -34,7 +34,7 @@ def random_walk_polyline(
     ``turn_rad_per_mm * sqrt(step)`` per step of `step_mm` and reflects off the workspace walls
     (kept `margin_mm` inside them)."""
     _check_request(path_mm, start, limits)
-    x0, y0, x1, y1 = limits.workspace
+    x0, y0, x1, y1 = limits.workspace_mm
     m = min(margin_mm, 0.25 * (x1 - x0), 0.25 * (y1 - y0))
     lo = np.array([x0 + m, y0 + m])
     hi = np.array([x1 - m, y1 - m])
@@ -81,7 +81,7 @@ def raster_polyline(path_mm: float, limits: Limits, start: tuple[float, float]) 
     workspace once), entered from the corner nearest `start`; run back and forth again when even
     lanes 1 mm apart are not long enough."""
     _check_request(path_mm, start, limits)
-    x0, y0, x1, y1 = limits.workspace
+    x0, y0, x1, y1 = limits.workspace_mm
     s = np.asarray(start, float)
     width, height = x1 - x0, y1 - y0
 

@@ -18,14 +18,14 @@ class Limits:
 
     vmax_mm_s: largest speed of each axis (mm/s); the X-Carve's default is 120.
     amax_mm_s2: largest acceleration of each axis (mm/s^2); the X-Carve's default is 500.
-    workspace: the rectangle (x0, y0, x1, y1) the sensor may reach (mm), in the scene frame;
+    workspace_mm: the rectangle (x0, y0, x1, y1) the sensor may reach (mm), in the scene frame;
         it may be smaller than or offset from the token.
     jmax_mm_s3: largest jerk of each axis (mm/s^3), or None for no jerk limit.
     """
 
     vmax_mm_s: float = 120.0
     amax_mm_s2: float = 500.0
-    workspace: Rect = TOKEN_RECT
+    workspace_mm: Rect = TOKEN_RECT
     jmax_mm_s3: float | None = None
 
     def __post_init__(self) -> None:
@@ -39,11 +39,11 @@ class Limits:
             if isinstance(j, bool) or not isinstance(j, int | float) or not math.isfinite(j) or j <= 0:
                 raise LimitsError(f"jmax_mm_s3: must be a positive number or None, got {j!r}")
             object.__setattr__(self, "jmax_mm_s3", float(j))
-        object.__setattr__(self, "workspace", check_rect(self.workspace, "workspace"))
+        object.__setattr__(self, "workspace_mm", check_rect(self.workspace_mm, "workspace_mm"))
 
     def check_start(self, x: float, y: float) -> None:
         """Raise InfeasibleError when the point (x, y) lies outside the workspace."""
-        x0, y0, x1, y1 = self.workspace
+        x0, y0, x1, y1 = self.workspace_mm
         if not (math.isfinite(x) and math.isfinite(y)):
             raise InfeasibleError(f"start: must be finite, got ({x!r}, {y!r})")
         tol = 1e-9 * max(x1 - x0, y1 - y0)
@@ -79,7 +79,7 @@ def check_path(t: np.ndarray, x: np.ndarray, y: np.ndarray, limits: Limits) -> d
         a = float(max(np.abs(ax).max(), np.abs(ay).max()))
     else:
         a = 0.0
-    x0, y0, x1, y1 = limits.workspace
+    x0, y0, x1, y1 = limits.workspace_mm
     tol = 1e-6
     oob = int(np.sum((x < x0 - tol) | (x > x1 + tol) | (y < y0 - tol) | (y > y1 + tol)))
     return dict(max_axis_speed=v, max_axis_acc=a, out_of_bounds=oob)

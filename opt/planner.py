@@ -199,7 +199,7 @@ class Planner:
         self.limits = limits or Limits()
         self.config = cfg = config or PlannerConfig()
         lim = self.limits
-        x0, y0, x1, y1 = lim.workspace
+        x0, y0, x1, y1 = lim.workspace_mm
         self.W, self.H = x1 - x0, y1 - y0
         N = self.N = cfg.control_intervals
         self.dt = cfg.horizon_s / N
@@ -295,14 +295,14 @@ class Planner:
 
     # ------------------------------------------------------------------ helpers
     def _to_norm(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x0, y0, _, _ = self.limits.workspace
+        x0, y0, _, _ = self.limits.workspace_mm
         return (np.asarray(x, float) - x0) / self.W, (np.asarray(y, float) - y0) / self.H
 
     def target_params(self, target: TargetGrid) -> tuple[np.ndarray, np.ndarray]:
         """The target's mass on the KL grid and its Fourier coefficients, both over the
         workspace (the reachable part of the target; cells are resampled by overlap)."""
         n = self.config.kl_grid
-        ws = self.limits.workspace
+        ws = self.limits.workspace_mm
         P = _resample(target, ws, n, n)
         if not P.sum() > 0:
             from opt.errors import TargetError
@@ -416,7 +416,7 @@ class Planner:
 
     # ------------------------------------------------------------------ internals
     def _check_can_stop(self, x: float, y: float, vx: float, vy: float) -> None:
-        x0, y0, x1, y1 = self.limits.workspace
+        x0, y0, x1, y1 = self.limits.workspace_mm
         a = self.limits.amax_mm_s2
         for p, v, lo, hi, axis in ((x, vx, x0, x1, "x"), (y, vy, y0, y1, "y")):
             room = (hi - p) if v > 0 else (p - lo)
@@ -475,7 +475,7 @@ class Planner:
         nx0, ny0 = self._to_norm(np.array(sx), np.array(sy))
         zi = self._integrate(z, float(nx0), float(ny0), vx0 / lim.vmax_mm_s, vy0 / lim.vmax_mm_s)
         X, V, A = self._split(zi)
-        x0, y0, x1, y1 = lim.workspace
+        x0, y0, x1, y1 = lim.workspace_mm
         scale = np.array([[self.W], [self.H]])
         off = np.array([[x0], [y0]])
         Xm = X * scale + off

@@ -161,7 +161,7 @@ def time_parameterize(
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be positive, got {dt!r}")
     p = _clean(points)
-    x0, y0, x1, y1 = limits.workspace
+    x0, y0, x1, y1 = limits.workspace_mm
     tol = 1e-9
     if np.any((p[:, 0] < x0 - tol) | (p[:, 0] > x1 + tol) | (p[:, 1] < y0 - tol) | (p[:, 1] > y1 + tol)):
         raise InfeasibleError("polyline: a point lies outside the workspace")

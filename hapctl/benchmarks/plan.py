@@ -82,16 +82,16 @@ def run_plan_benchmark(
     results: dict[str, Any] = {}
     all_ok = build_s <= BUILD_BUDGET_S
     for name, values in grids.items():
-        target = TargetGrid(np.asarray(values, float), limits.workspace)
+        target = TargetGrid(np.asarray(values, float), limits.workspace_mm)
         runs = [planner.solve(target, start) for _ in range(max(1, repeats))]
         res = runs[-1]
-        fig = _figures(evaluate(target, res.t, res.x, res.y, limits.workspace))
+        fig = _figures(evaluate(target, res.t, res.x, res.y, limits.workspace_mm))
         path_mm = fig["path_mm"]
         rng = np.random.default_rng(seed)
         rw = random_walk(path_mm, limits, start, rng, dt=config.horizon_s / config.knots)
         ra = raster(path_mm, limits, start, dt=config.horizon_s / config.knots)
-        rw_fig = _figures(evaluate(target, rw.t, rw.x, rw.y, limits.workspace))
-        ra_fig = _figures(evaluate(target, ra.t, ra.x, ra.y, limits.workspace))
+        rw_fig = _figures(evaluate(target, rw.t, rw.x, rw.y, limits.workspace_mm))
+        ra_fig = _figures(evaluate(target, ra.t, ra.x, ra.y, limits.workspace_mm))
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
             res.trajectory.write_csv(out_dir / f"plan_{name}.csv")
@@ -126,7 +126,7 @@ def run_plan_benchmark(
             "checks": checks,
         }
     return {
-        "problem": {"workspace_mm": list(limits.workspace), "start_mm": list(start),
+        "problem": {"workspace_mm": list(limits.workspace_mm), "start_mm": list(start),
                     "horizon_s": config.horizon_s, "knots": config.knots,
                     "vmax_mm_s": limits.vmax_mm_s, "amax_mm_s2": limits.amax_mm_s2},
         "planner": {k: getattr(config, k) for k in ("metric", "control_intervals", "kl_sigma_mm",

@@ -105,7 +105,7 @@ def plan(
     try:
         limits = Limits(vmax, amax, ws)  # type: ignore[arg-type]
         values = load_target_file(target)
-        grid = TargetGrid(values, limits.workspace)
+        grid = TargetGrid(values, limits.workspace_mm)
         if start:
             sx, sy = parse_floats(start, 2, "--start")
         else:
@@ -139,7 +139,7 @@ def plan(
         traj.write_csv(out)
     except OSError as exc:
         raise ConfigError(f"--out: cannot write {out}: {exc}") from exc
-    fig = evaluate(grid, traj.t, traj.x, traj.y, limits.workspace)
+    fig = evaluate(grid, traj.t, traj.x, traj.y, limits.workspace_mm)
     if plot is not None:
         plot_plan(plot, grid, traj, f"{strategy} ({metric if strategy == 'ergodic' else 'baseline'}), "
                                      f"{fig['path_mm']:.0f} mm, kl_sigma5 {fig['kl_sigma5']:.3f}")

@@ -137,8 +137,8 @@ class Explorer:
         self.progress = progress or Progress(quiet=True)
         self.on_episode = on_episode
         self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 20]))
-        self.workspace = tuple(float(v) for v in parts.limits.workspace)
-        self.xs, self.ys = grid_axes(self.workspace, cfg.entropy_cells)  # type: ignore[arg-type]
+        self.workspace_mm = tuple(float(v) for v in parts.limits.workspace_mm)
+        self.xs, self.ys = grid_axes(self.workspace_mm, cfg.entropy_cells)  # type: ignore[arg-type]
         self.episode_s = float(parts.planner.horizon_s)
         self.dt_plan = self.episode_s / parts.planner.knots
         self.tare: Any = None
@@ -192,7 +192,7 @@ class Explorer:
         """A Future[Plan] (ergodic strategies) or a Plan (baselines) starting at `start`."""
         x, y, vx, vy = start
         if self.ergodic:
-            return self._worker_pool().submit(target, self.workspace, (x, y), (vx, vy),  # type: ignore[arg-type]
+            return self._worker_pool().submit(target, self.workspace_mm, (x, y), (vx, vy),  # type: ignore[arg-type]
                                               self.history)
         path = min(self.cfg.baseline_speed_mm_s * min(self.episode_s, self.left_s()),
                    max(self.left_mm(), 1.0))
@@ -450,7 +450,7 @@ class Explorer:
                 k, plan=plan.arrays(), target=target, entropy=entropy, samples=smp_all,
                 checkpoint=result.checkpoint, alignment={"clocks": result.alignment,
                                                          "tare": self.tare.to_mapping()},
-                metrics=metrics, grid_extent_mm=self.workspace)
+                metrics=metrics, grid_extent_mm=self.workspace_mm)
             results.append(result)
             if self.on_episode is not None:
                 self.on_episode(result)

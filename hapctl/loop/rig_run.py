@@ -588,7 +588,7 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
         _into_workspace(g, workspace)
         limits = Limits(vmax_mm_s=rig_cfg.plan_speed_fraction * min(lim.vmax_mm_s),
                         amax_mm_s2=rig_cfg.plan_accel_fraction * min(lim.amax_mm_s2),
-                        workspace=workspace)
+                        workspace_mm=workspace)
         trainer = OnlineTrainer(cfg.model, seed=lc.seed)
         parts = Components(trainer, cfg.align, limits, cfg.planner, features=None, testset=None)
         progress.state.strategy = lc.strategy

@@ -155,7 +155,7 @@ def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any =
                 raise ConfigError(f"loop.{name}: {value:g} is above the gantry's {cap:g}")
         vmax = loop.vmax_mm_s or vmax
         amax = loop.amax_mm_s2 or amax
-    return Limits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace=workspace)
+    return Limits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace_mm=workspace)
 
 
 def _restore(explorer: Any, store_run: Any, last: int) -> int:

@@ -53,7 +53,7 @@ def test_pieces_are_continuous_and_within_limits(rng: np.random.Generator) -> No
 
 
 def test_square_corners_are_blended_inside_the_workspace() -> None:
-    lim = Limits(workspace=(0.0, 0.0, 50.0, 50.0))
+    lim = Limits(workspace_mm=(0.0, 0.0, 50.0, 50.0))
     tr = time_parameterize(np.array([[0, 0], [50, 0], [50, 50], [0, 50], [0, 0.0]]), lim, 0.005)
     assert_within_limits(tr, lim)
 
@@ -100,4 +100,4 @@ def test_bad_requests_are_named() -> None:
     with pytest.raises(LimitsError, match="amax"):
         Limits(120.0, -1.0)
     with pytest.raises(LimitsError, match="workspace"):
-        Limits(workspace=(0.0, 0.0, 0.0, 10.0))
+        Limits(workspace_mm=(0.0, 0.0, 0.0, 10.0))

@@ -158,7 +158,7 @@ def test_bad_input_is_named(small_planner: Planner) -> None:
     with pytest.raises(InfeasibleError, match="exceeds vmax"):
         small_planner.solve(target, (72.0, 72.0), start_velocity=(0.0, 130.0))
     with pytest.raises(TargetError, match="no mass inside"):
-        Planner(Limits(workspace=(0, 0, 50, 50)), SMALL).solve(
+        Planner(Limits(workspace_mm=(0, 0, 50, 50)), SMALL).solve(
             TargetGrid(np.pad(np.ones((5, 5)), ((10, 0), (10, 0)))), (10.0, 10.0))
     with pytest.raises(ValueError, match="multiple"):
         PlannerConfig(knots=300, control_intervals=7)

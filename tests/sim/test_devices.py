@@ -272,7 +272,7 @@ def _lag_behind_plan(smooth: bool) -> float:
         x0, y0 = rig.gantry.position_mm()
         a = np.linspace(0, 4 * np.pi, 400)
         pts = np.column_stack([x0 + 30 * np.sin(a), y0 + 20 * np.sin(2 * a)])
-        traj = time_parameterize(pts, Limits(workspace=rig.world.workspace_mm))
+        traj = time_parameterize(pts, Limits(workspace_mm=rig.world.workspace_mm))
         t0 = rig.time_s
         rig.gantry.follow(traj.t, traj.x, traj.y)
         rig.run_until_idle()
