@@ -260,20 +260,14 @@ def target_samples(target: TargetGrid, n: int, seed: int = 0) -> tuple[np.ndarra
 
 
 def halton(n: int, dims: int, seed: int = 0) -> np.ndarray:
-    """n points of the Halton sequence in [0, 1)^dims, randomly shifted (Cranley-Patterson) by
-    `seed` (seed 0: no shift)."""
-    primes = [2, 3, 5, 7, 11, 13, 17, 19][:dims]
-    out = np.empty((n, dims))
-    idx = np.arange(1, n + 1)
-    for d, b in enumerate(primes):
-        f = np.ones(n)
-        r = np.zeros(n)
-        i = idx.copy()
-        while np.any(i > 0):
-            f = f / b
-            r = r + f * (i % b)
-            i = i // b
-        out[:, d] = r
+    """n points of the Halton sequence in [0, 1)^dims from index 1 (scipy's `qmc.Halton`,
+    unscrambled, past its leading zero), randomly shifted (Cranley-Patterson) by `seed` (seed 0:
+    no shift)."""
+    from scipy.stats import qmc
+
+    gen = qmc.Halton(d=dims, scramble=False)
+    gen.fast_forward(1)
+    out = gen.random(n)
     if seed:
         out = (out + np.random.default_rng(seed).random(dims)[None, :]) % 1.0
     return out

@@ -24,14 +24,11 @@ Segment = tuple[float, float, float, float, float]  # t_start, t_end, x_end, y_e
 
 
 def _hermite(t: np.ndarray, p: np.ndarray, tq: np.ndarray) -> np.ndarray:
-    """Cubic Hermite interpolation of samples p(t) at tq, tangents by central differences."""
-    m = np.gradient(p, t)
-    i = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
-    h = t[i + 1] - t[i]
-    s = (tq - t[i]) / h
-    s2, s3 = s * s, s * s * s
-    return ((2 * s3 - 3 * s2 + 1) * p[i] + (s3 - 2 * s2 + s) * h * m[i]
-            + (-2 * s3 + 3 * s2) * p[i + 1] + (s3 - s2) * h * m[i + 1])
+    """Cubic Hermite interpolation of samples p(t) at tq (scipy's CubicHermiteSpline), tangents
+    by central differences."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    return np.asarray(CubicHermiteSpline(t, p, np.gradient(p, t), extrapolate=True)(tq))
 
 
 def plan_segments(
