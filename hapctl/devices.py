@@ -10,15 +10,18 @@ Positions are in the scene frame (mm, origin at the token's lower-left corner, x
 In lockstep simulation "host time" is simulated time; on the rig it is `time.monotonic()`.
 
 `check_gantry`, `check_tactile` and `check_poses` are the shared checkers that every
-implementation (simulator, virtual rig, physical rig, test fakes) must pass.
+implementation (simulator, virtual rig, physical rig, test fakes) must pass; they exercise the
+device (follow, busy, stop; frames that keep coming) and check the records it produced.
+`tests/core/test_conformance.py` runs them over every implementation.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -129,8 +132,73 @@ def _nondecreasing(times: Sequence[float]) -> bool:
     return all(b >= a for a, b in itertools.pairwise(times))
 
 
-def check_gantry(dev: object) -> None:
-    """Raise AssertionError naming the first way `dev` breaks the Gantry contract."""
+def _wait_until(cond: Callable[[], bool], wait: Callable[[float], None], timeout_s: float) -> bool:
+    """Let time pass in steps of 50 ms (`wait`: sleep on a real device, advance a lockstep one)
+    until cond() holds; False on timeout (counted in waited time, not wall time)."""
+    waited = 0.0
+    while not cond():
+        if waited >= timeout_s:
+            return False
+        wait(0.05)
+        waited += 0.05
+    return True
+
+
+def _check_records(status: Sequence[GantryStatus], commands: Sequence[GantryCommand],
+                   workspace: tuple[float, float, float, float], what: str) -> None:
+    if not status:
+        raise AssertionError(f"no status records during {what}")
+    if not commands:
+        raise AssertionError(f"no command records for {what}")
+    for rec in status:
+        for attr in ("t_host_s", "state", "x_mm", "y_mm", "z_mm", "feed_mm_min"):
+            if not hasattr(rec, attr):
+                raise AssertionError(f"status record lacks {attr}")
+        if not _finite(rec.t_host_s, rec.x_mm, rec.y_mm):
+            raise AssertionError(f"status record not finite: {rec!r}")
+    x0, y0, x1, y1 = workspace
+    for cmd in commands:
+        for attr in ("t_host_s", "t_due_s", "x_mm", "y_mm", "feed_mm_min"):
+            if not hasattr(cmd, attr):
+                raise AssertionError(f"command record lacks {attr}")
+        if not (x0 - 1e-6 <= cmd.x_mm <= x1 + 1e-6 and y0 - 1e-6 <= cmd.y_mm <= y1 + 1e-6):
+            raise AssertionError(f"command target ({cmd.x_mm}, {cmd.y_mm}) outside the workspace")
+        if not (cmd.feed_mm_min > 0 and cmd.t_due_s >= cmd.t_host_s - 1e-9):
+            raise AssertionError(f"command without a positive feed or due before it was sent: {cmd!r}")
+    if not _nondecreasing([r.t_host_s for r in status]):
+        raise AssertionError("status records are not in host-time order")
+    if not _nondecreasing([c.t_host_s for c in commands]):
+        raise AssertionError("command records are not in host-time order")
+    if not any(r.state in ("Run", "Jog") for r in status):
+        raise AssertionError(f"no status record shows the machine moving during {what}")
+
+
+def _collect(drain: Callable[[], list[Any]], wait: Callable[[float], None], timeout_s: float,
+             what: str) -> list[Any]:
+    """Two drains that each return records (the second only what came after the first)."""
+    got: list[Any] = []
+    for _ in range(2):
+        batch: list[Any] = []
+
+        def more(batch: list[Any] = batch) -> bool:
+            batch.extend(drain())
+            return bool(batch)
+
+        if not _wait_until(more, wait, timeout_s):
+            raise AssertionError(f"no {what} within {timeout_s:g} s")
+        got += batch
+    return got
+
+
+def check_gantry(dev: object, wait: Callable[[float], None] = time.sleep, timeout_s: float = 15.0) -> None:
+    """Raise AssertionError naming the first way `dev` breaks the Gantry contract.
+
+    Exercises the device from where it stands (at rest, position known, 10 mm free towards the
+    workspace centre): follows a 1.2 s path of 6 mm (busy() at once, rest at its end within
+    0.5 mm), then a 2 s path back that stop() cancels after 0.5 s (rest before its end), and
+    checks the records each produced (not empty, complete, in order, inside the workspace, a
+    report while moving). `wait(dt)` lets dt seconds pass: a sleep for a real-time device, the
+    simulation's advance for a lockstep one."""
     if not isinstance(dev, Gantry):
         raise AssertionError(f"{type(dev).__name__} lacks Gantry methods")
     lim = dev.limits
@@ -138,26 +206,49 @@ def check_gantry(dev: object) -> None:
         pair = getattr(lim, name)
         if len(pair) != 2 or not all(v > 0 and math.isfinite(v) for v in pair):
             raise AssertionError(f"limits.{name} must be two positive numbers, got {pair!r}")
-    x0, y0, x1, y1 = lim.workspace_mm
+    ws = lim.workspace_mm
+    x0, y0, x1, y1 = ws
     if not (x1 > x0 and y1 > y0):
-        raise AssertionError(f"limits.workspace_mm is empty: {lim.workspace_mm!r}")
-    x, y = dev.position_mm()
-    if not _finite(x, y):
+        raise AssertionError(f"limits.workspace_mm is empty: {ws!r}")
+    if dev.busy():
+        raise AssertionError("the gantry must be at rest when checked")
+    px, py = dev.position_mm()
+    if not _finite(px, py):
         raise AssertionError("position_mm() is not finite")
-    status = dev.drain_status()
-    commands = dev.drain_commands()
-    for rec in status:
-        for attr in ("t_host_s", "state", "x_mm", "y_mm", "z_mm", "feed_mm_min"):
-            if not hasattr(rec, attr):
-                raise AssertionError(f"status record lacks {attr}")
-    for cmd in commands:
-        for attr in ("t_host_s", "t_due_s", "x_mm", "y_mm", "feed_mm_min"):
-            if not hasattr(cmd, attr):
-                raise AssertionError(f"command record lacks {attr}")
-    if not _nondecreasing([r.t_host_s for r in status]):
-        raise AssertionError("status records are not in host-time order")
-    if not _nondecreasing([c.t_host_s for c in commands]):
-        raise AssertionError("command records are not in host-time order")
+    dev.drain_status()
+    dev.drain_commands()
+    dx, dy = (x0 + x1) / 2 - px, (y0 + y1) / 2 - py
+    norm = math.hypot(dx, dy)
+    ux, uy = (dx / norm, dy / norm) if norm > 1e-6 else (1.0, 0.0)
+    t = np.linspace(0.0, 1.2, 25)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])  # from rest to rest
+    x, y = px + 6.0 * ux * s, py + 6.0 * uy * s
+    dev.follow(t, x, y)
+    if not dev.busy():
+        raise AssertionError("busy() is False right after follow()")
+    if not _wait_until(lambda: not dev.busy(), wait, timeout_s):
+        raise AssertionError(f"still busy {timeout_s:g} s after a 1.2 s path")
+    ex, ey = dev.position_mm()
+    if math.hypot(ex - x[-1], ey - y[-1]) > 0.5:
+        raise AssertionError(f"a followed path ended at ({ex:.2f}, {ey:.2f}), not at its end "
+                             f"({x[-1]:.2f}, {y[-1]:.2f})")
+    _check_records(dev.drain_status(), dev.drain_commands(), ws, "a followed path")
+    t2 = np.linspace(0.0, 2.0, 41)
+    s2 = 0.5 - 0.5 * np.cos(np.pi * t2 / t2[-1])
+    dev.follow(t2, ex + (px - ex) * s2, ey + (py - ey) * s2)
+    wait(0.5)
+    if not dev.busy():
+        raise AssertionError("busy() is False in the middle of a 2 s path")
+    dev.stop()
+    if not _wait_until(lambda: not dev.busy(), wait, 3.0):
+        raise AssertionError("still busy 3 s after stop()")
+    sx, sy = dev.position_mm()
+    if math.hypot(sx - px, sy - py) < 0.5:
+        raise AssertionError("stop() after 0.5 s of a 2 s path: the machine still reached its end")
+    wait(0.3)
+    if math.hypot(*np.subtract(dev.position_mm(), (sx, sy))) > 0.05:
+        raise AssertionError("the machine moved on after stop() reported rest")
+    _check_records(dev.drain_status(), dev.drain_commands(), ws, "a stopped path")
 
 
 def check_tactile_frames(frames: Sequence[TactileFrame]) -> None:
@@ -180,10 +271,13 @@ def check_tactile_frames(frames: Sequence[TactileFrame]) -> None:
         raise AssertionError("tactile frames are not in host-time order")
 
 
-def check_tactile(dev: object) -> None:
+def check_tactile(dev: object, wait: Callable[[float], None] = time.sleep, timeout_s: float = 5.0) -> None:
+    """Raise AssertionError naming the first way `dev` breaks the TactileSensor contract: frames
+    arrive (within timeout_s of waiting) and pass check_tactile_frames, across two drains."""
     if not isinstance(dev, TactileSensor):
         raise AssertionError(f"{type(dev).__name__} lacks TactileSensor methods")
-    check_tactile_frames(dev.drain())
+    got = _collect(dev.drain, wait, timeout_s, "tactile frames")
+    check_tactile_frames(got)
 
 
 def check_tag_observations(obs: Sequence[TagObservation]) -> None:
@@ -194,7 +288,15 @@ def check_tag_observations(obs: Sequence[TagObservation]) -> None:
         raise AssertionError("tag observations are not in host-time order")
 
 
-def check_poses(dev: object) -> None:
+def check_poses(dev: object, wait: Callable[[float], None] = time.sleep, timeout_s: float = 5.0) -> None:
+    """Raise AssertionError naming the first way `dev` breaks the PoseSource contract: tag
+    observations arrive (within timeout_s of waiting), complete and in order, across two drains."""
     if not isinstance(dev, PoseSource):
         raise AssertionError(f"{type(dev).__name__} lacks PoseSource methods")
-    check_tag_observations(dev.drain())
+    got = _collect(dev.drain, wait, timeout_s, "tag observations")
+    for attr in ("t_host_s", "t_device_s", "frame_index", "x_mm", "y_mm", "tag_id"):
+        if not all(hasattr(o, attr) for o in got):
+            raise AssertionError(f"tag observation lacks {attr}")
+    if any(b.frame_index <= a.frame_index for a, b in itertools.pairwise(got)):
+        raise AssertionError("tag observations' frame_index does not increase")
+    check_tag_observations(got)

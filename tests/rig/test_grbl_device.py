@@ -225,7 +225,6 @@ def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
     lead = [(c.t_due_s - t0) - (c.t_host_s - t0) for c in cmds]
     assert max(lead) <= cfg.lookahead_s + cfg.segment_s + 0.02
     assert len(status) >= 1.5 * cfg.poll_hz * 0.7
-    devices.check_gantry(g)
     stats = g.tracking()
     assert stats is not None and stats.n_reports >= 1.5 * cfg.poll_hz * 0.7
     assert stats.rms_at_lag_mm < 0.5  # the fake follows jogs exactly; lag from the lookahead

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hapctl.devices import check_gantry, check_poses, check_tactile, check_tactile_frames
+from hapctl.devices import check_tactile_frames, check_tag_observations
 from sim.devices import GantryConfig, PoseConfig, SimDeviceError, SimRig, TactileConfig
 from sim.scenes import load_scene
 from sim.world import World, WorldConfig
@@ -29,18 +29,6 @@ def rig():
 def lissajous(x0: float, y0: float, duration: float = 3.0, ax: float = 25.0, ay: float = 12.0, n: int = 301):
     t = np.linspace(0.0, duration, n)
     return t, x0 + ax * np.sin(2 * np.pi * t / duration), y0 + ay * np.sin(4 * np.pi * t / duration)
-
-
-def test_devices_pass_the_shared_checkers(rig: SimRig) -> None:
-    x0, y0 = rig.gantry.position_mm()
-    rig.gantry.follow(*lissajous(x0, y0, duration=1.0, ax=8, ay=4, n=51))
-    rig.advance(0.6)
-    check_gantry(rig.gantry)
-    check_tactile(rig.tactile)
-    assert rig.poses is not None and rig.frames is None
-    check_poses(rig.poses)
-    rig.run_until_idle()
-    assert not rig.gantry.busy()
 
 
 def test_follow_streams_segments_with_per_segment_feed() -> None:
@@ -191,7 +179,7 @@ def test_pose_observations_noise_latency_drops() -> None:
         r.advance(6.0)
         assert r.poses is not None
         obs = r.poses.drain()
-        check_poses(r.poses)
+        check_tag_observations(obs)
         n_frames = obs[-1].frame_index + 1
         assert len(obs) / n_frames == pytest.approx(0.8, abs=0.08)  # 20 % dropped
         assert n_frames == pytest.approx(6.0 * 30, abs=3)
