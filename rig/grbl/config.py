@@ -18,10 +18,11 @@ class GrblConfig:
     intersected with the machine's travel."""
     poll_hz: float = 10.0
     """Status report rate (`?`), Hz (GRBL's interface.md: at most 5-10 Hz on an AVR)."""
-    follow_poll_hz: float = 20.0
-    """Status report rate while a path is streamed, Hz: the queue bound counts GRBL's planner
-    blocks from the last `Bf:`, and at 10 Hz the count is stale by up to 7 short segments (the
-    loop's plans stalled on the virtual rig at 10 Hz; docs/rig.md)."""
+    follow_poll_hz: float = 10.0
+    """Status report rate while a path is streamed, Hz (10: GRBL's interface.md advises at most
+    5-10 Hz on an AVR). A driver bound on the queue (`max_queued_blocks` below 15) counts GRBL's
+    planner blocks from the last `Bf:`, stale by up to one poll period: raise this with such a
+    bound. With the default (GRBL's own 15 blocks) the count is not used."""
     segment_s: float = 0.05
     """Duration of one jog segment of a followed path, s."""
     lookahead_s: float = 0.25
