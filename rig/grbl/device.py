@@ -238,13 +238,29 @@ class Grbl(Motion):
             self._cond.notify_all()
 
     def _restore_mask(self) -> None:
+        """Put `$10` back (an EEPROM setting: it outlives resets and power cycles). After a hard
+        or soft limit GRBL answers nothing but a reset (protocol.c, the critical-event loop):
+        soft-reset it first (it is halted: nothing moves) and write `$10` in Alarm. Over a lost
+        link or after an unexpected reset nothing can be sent: the log says what to restore."""
         mask, self._restore_status_mask = self._restore_status_mask, None
-        st = self._last_status
-        if (mask is None or self._silenced or isinstance(self._fault, GrblDisconnected)
-                or st is None or st.state not in ("Idle", "Alarm")):
-            log.warning("$10 left at its connect-time change (machine not at rest or link lost)")
+        if mask is None:
             return
-        fault, self._fault = self._fault, None  # a latched fault must not block the restore
+        fault = self._fault
+        if (not self._silenced and isinstance(fault, GrblAlarm) and fault.code in (1, 2)):
+            log.warning("ALARM:%d halted GRBL until a reset: soft reset to restore $10=%d", fault.code, mask)
+            self._position_known = False
+            with self._lock:
+                mark = self._line_no
+            self._reset_from_rest()
+            deadline = self._clock() + 1.0
+            while self._last_status_line_no <= mark and self._clock() < deadline:
+                time.sleep(0.02)
+        st = self._last_status
+        if self._silenced or isinstance(fault, GrblDisconnected) or st is None or st.state not in ("Idle", "Alarm"):
+            log.warning("$10 left at its connect-time change (link lost, controller reset or machine "
+                        "not at rest): send $10=%d to restore it", mask)
+            return
+        self._fault = None  # a latched fault must not block the restore
         try:
             self._wait_pending_resolved(1.0)
             self._await(self._send_line(P.setting_line(10, mask), "setting", timeout_s=1.0))

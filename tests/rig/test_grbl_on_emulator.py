@@ -13,6 +13,7 @@ import pytest
 
 from rig.grbl import (
     Grbl,
+    GrblAlarm,
     GrblConfig,
     GrblError,
     GrblInterrupted,
@@ -120,6 +121,21 @@ def test_buffer_state_is_asked_for_and_the_mask_restored_on_close(rig) -> None:
     assert max(seen) <= g.config.max_queued_blocks  # the bound holds on the firmware's planner
     g.close()
     assert emu.do(lambda e: e.settings[10]) == 1
+
+
+def test_the_mask_is_restored_after_a_hard_limit_alarm_too(rig) -> None:
+    """GRBL halted by ALARM:1 answers nothing but a reset (protocol.c): close() resets it (no
+    motion: it is halted) and writes $10 back in Alarm; the position is lost."""
+    emu, g = rig
+    g.move_to(80.0, 60.0, 3000)
+    time.sleep(0.3)
+    emu.do(lambda e: e.trigger_alarm(1))
+    assert wait_for(lambda: g.fault is not None)
+    assert isinstance(g.fault, GrblAlarm) and g.fault.code == 1
+    assert emu.do(lambda e: e.settings[10]) == 3
+    g.close()
+    assert emu.do(lambda e: e.settings[10]) == 1
+    assert emu.do(lambda e: e.state) == "Alarm" and not g.position_known
 
 
 # --- fault stops ------------------------------------------------------------------------------
