@@ -11,10 +11,12 @@ structurally (this package does not import hapctl):
   where the path turns so that GRBL's junction deviation does not slow the carriage below the
   plan), with a feed each (segment length over its planned duration), and streams them into the 15-block planner as the rig driver streams `$J=` jogs:
   a segment is sent when fewer than `max_queued_blocks` are queued or in flight and its planned
-  start is at most `lead_s` away (the rig driver's defaults: 8 blocks, 0.25 s), and reaches the
-  planner `command_latency_s` later (the serial link). Each sent segment
+  start is at most `lead_s` away (the rig driver's defaults: 15 blocks, 0.25 s), and reaches the
+  planner `command_latency_s` later (the serial link); its feed is scaled by
+  `opt.segments.PaceKeeper` from the status reports, as the driver keeps GRBL on the plan's
+  clock (`keep_pace`). Each sent segment
   is a `GantryCommand` record (t_host_s = when sent, t_due_s = when the plan meant the carriage
-  to be at its end). Status reports are sampled at `status_hz` (GRBL's `?` polling, 20 Hz) and
+  to be at its end). Status reports are sampled at `status_hz` (GRBL's `?` polling, 10 Hz) and
   received `report_lag_s` later; `position_mm()` is the latest received report, as on the rig.
   `stop()` is a jog cancel: the planner decelerates within its limits and drops queued segments.
 - `SimTactile` (TactileSensor): the World's 100 Hz samples, received by the host
@@ -40,7 +42,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from opt.segments import plan_segments
+from opt.segments import PaceKeeper, plan_segments
 from sim.motion import LookAhead, MotionLimits
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -150,11 +152,14 @@ class GantryConfig:
     segment_s: float = 0.05  # planned duration of one streamed jog segment (GRBL: 25..60 ms)
     smooth_paths: bool = True  # curvature-aware segments (opt.segments), as the rig driver streams
     lead_s: float = 0.25  # a segment is sent at most this long before its planned start (rig: lookahead_s)
-    max_queued_blocks: int = 8  # never more jog blocks queued or in flight (rig: max_queued_blocks)
+    max_queued_blocks: int = 15  # never more jog blocks queued or in flight (rig: max_queued_blocks, GRBL's 15)
     command_latency_s: float = 0.002  # host send to planner (serial link and parsing)
-    status_hz: float = 20.0  # status report polling
+    status_hz: float = 10.0  # status report polling (rig: poll_hz, follow_poll_hz)
     report_lag_s: float = 0.015  # status sample to host receipt (GRBL's 5-20 ms plus USB)
     start_tolerance_mm: float = 1.0  # follow(): the first point may differ this much from the machine
+    keep_pace: bool = True  # scale the feeds still to be sent by the delay behind the plan (rig: keep_pace)
+    pace_time_constant_s: float = 1.0  # opt.segments.PaceKeeper's time constant (rig: pace_time_constant_s)
+    pace_max_factor: float = 1.15  # never more than this multiple of a planned feed (rig: pace_max_factor)
 
     def __post_init__(self) -> None:
         MotionLimits(self.vmax_mm_s, self.amax_mm_s2, self.junction_deviation_mm)  # validates
@@ -165,6 +170,10 @@ class GantryConfig:
         _check(math.isfinite(self.status_hz) and 0 < self.status_hz <= 1000, "status_hz", f"must be within 0..1000, got {self.status_hz!r}")
         _finite_nonneg(self.report_lag_s, "report_lag_s")
         _finite_nonneg(self.start_tolerance_mm, "start_tolerance_mm")
+        _check(math.isfinite(self.pace_time_constant_s) and self.pace_time_constant_s > 0, "pace_time_constant_s",
+               f"must be > 0, got {self.pace_time_constant_s!r}")
+        _check(math.isfinite(self.pace_max_factor) and 1.0 <= self.pace_max_factor <= 2.0, "pace_max_factor",
+               f"must be within 1..2, got {self.pace_max_factor!r}")
 
     def motion_limits(self) -> MotionLimits:
         return MotionLimits(self.vmax_mm_s, self.amax_mm_s2, self.junction_deviation_mm)
@@ -215,6 +224,8 @@ class SimGantry:
         self._plan_end_s = 0.0  # planned end time of what has been queued
         self._next_status_s = 0.0
         self._closed = False
+        self._pace: PaceKeeper | None = None  # of the path being followed
+        self._pace_t0 = 0.0
 
     # -- the Gantry protocol --------------------------------------------------------------------
     @property
@@ -253,6 +264,10 @@ class SimGantry:
         for t_a, t_b, xe, ye, feed in segs:
             self._segments.append((xe, ye, feed, t0 + t_a, t0 + t_b))
             px, py = xe, ye
+        if cfg.keep_pace and segs:  # as the rig driver: GRBL kept on the plan's clock
+            self._pace = PaceKeeper(segs, sx, sy, time_constant_s=cfg.pace_time_constant_s,
+                                    max_factor=cfg.pace_max_factor)
+            self._pace_t0 = t0
         self._target = (px, py)
         self._plan_end_s = t0 + float(t[-1])
 
@@ -277,6 +292,7 @@ class SimGantry:
     def stop(self) -> None:
         self._segments.clear()
         self._in_flight.clear()
+        self._pace = None
         self._planner.cancel()
         self._plan_end_s = self._rig.time_s
 
@@ -322,6 +338,8 @@ class SimGantry:
             if t_start - cfg.lead_s > now + 1e-12:
                 break
             self._segments.popleft()
+            if self._pace is not None:  # the rig driver's rule: never above $110/$111
+                feed = min(feed * self._pace.factor, max(feed, min(cfg.vmax_mm_s) * 60.0))
             self._commands.append(GantryCommandRecord(now, t_due, x, y, feed))
             if cfg.command_latency_s > 0:
                 self._in_flight.append((now + cfg.command_latency_s, x, y, feed))
@@ -342,8 +360,11 @@ class SimGantry:
             rec = self._status_wait.popleft()
             self._status.append(rec)
             self._reported = (rec.x_mm, rec.y_mm)
+            if self._pace is not None:
+                self._pace.report(rec.t_host_s - self._pace_t0, rec.x_mm, rec.y_mm)
         if p.state == "Idle" and not self._segments and not self._in_flight:
             self._target = p.position_mm
+            self._pace = None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ def lissajous(x0: float, y0: float, duration: float = 3.0, ax: float = 25.0, ay:
 
 
 def test_follow_streams_segments_with_per_segment_feed() -> None:
-    rig = make_rig(gantry=GantryConfig(smooth_paths=False))  # plain segments on the knots
+    rig = make_rig(gantry=GantryConfig(smooth_paths=False, keep_pace=False))  # plain segments on the knots, planned feeds
     x0, y0 = rig.gantry.position_mm()
     t, x, y = lissajous(x0, y0)
     t_start = rig.time_s
@@ -76,14 +76,14 @@ def test_speed_and_acceleration_limits_hold(rig: SimRig) -> None:
     assert max(s.feed_mm_min for s in status) <= 120 * math.sqrt(2) * 60 + 1e-6
 
 
-def test_status_reports_at_20_hz_with_lag(rig: SimRig) -> None:
+def test_status_reports_at_10_hz_with_lag(rig: SimRig) -> None:
     x0, y0 = rig.gantry.position_mm()
     rig.gantry.move_to(x0 + 30, y0, 3000)
     rig.advance(1.0)
     status = rig.gantry.drain_status()
     lag = rig.gantry.config.report_lag_s
-    assert len(status) == pytest.approx(20, abs=1)
-    assert np.diff([s.t_sample_s for s in status]) == pytest.approx(0.05)
+    assert len(status) == pytest.approx(10, abs=1)  # the rig driver's 10 Hz polling
+    assert np.diff([s.t_sample_s for s in status]) == pytest.approx(0.1)
     tt, xx, _ = rig.truth()
     for s in status:
         assert s.t_host_s - s.t_sample_s == pytest.approx(lag)
@@ -275,3 +275,28 @@ def test_smooth_streaming_keeps_the_carriage_on_schedule() -> None:
     """GRBL slows at corners between plain segments; curvature-aware segments keep up."""
     smooth, plain = _lag_behind_plan(True), _lag_behind_plan(False)
     assert smooth < 0.5 * plain, (smooth, plain)
+
+
+@pytest.mark.slow
+def test_the_lockstep_gantry_keeps_pace_as_the_rig_driver_does(test_data) -> None:
+    """A 30 s ergodic plan at the full limits (tests/data/plans): with opt.segments.PaceKeeper,
+    as rig.grbl streams, the executed path stays within 0.5 mm rms of the plan at one constant
+    delay (the driver on the virtual rig: 0.32 mm, docs/rig.md; without the keeper the lockstep
+    plant gave 2.9 mm at 0.125 s: the delay grows along the path)."""
+    from opt.trajectory import read_csv
+    from rig.grbl.records import tracking_stats
+
+    plan = read_csv(test_data / "plans" / "ergodic_uniform_30s.csv")
+    t, x, y = plan.t - plan.t[0], plan.x, plan.y
+    rig = make_rig(scene="leaf")
+    try:
+        rig.gantry.move_to(float(x[0]), float(y[0]), 6000)
+        rig.run_until_idle()
+        rig.gantry.drain_status()
+        t0 = rig.time_s
+        rig.gantry.follow(t, x, y)
+        rig.run_until_idle()
+        st = tracking_stats(t, x, y, t0, rig.gantry.drain_status())
+    finally:
+        rig.close()
+    assert st.rms_at_lag_mm < 0.5 and st.lag_s < 0.1, st
