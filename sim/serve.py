@@ -49,7 +49,7 @@ Without D a disconnected device stays away. A new path after a reconnect is repo
 The control interface: a line protocol on `tcp://127.0.0.1:PORT`, one JSON object per reply:
 `status` (simulated time, real-time factors, device paths and counters, the gantry's true
 state), `fault SPEC`, `clear` (drop probability faults), `alarm CODE`,
-`disconnect gantry|biotac|camera [SECONDS]`, `stop`, `help`.
+`pins LETTERS|-`, `drop ok N`, `garble status N`, `disconnect gantry|biotac|camera [SECONDS]`, `stop`, `help`.
 """
 
 from __future__ import annotations
@@ -303,6 +303,8 @@ class VirtualRig:
         self._camera_back_s: float | None = None
         self._stop = False
         self.replies_dropped = 0
+        self._drop_ok = 0  # control `drop ok N`: the next N oks are lost
+        self._garble_status = 0  # control `garble status N`: the next N status reports garbled
         self.garbage_bytes = 0
         self.camera_dropped = 0
         self.hard_limit_trips = 0
@@ -535,6 +537,13 @@ class VirtualRig:
         p_drop = self._prob.get(("gantry", "drop_reply"), 0.0)
         p_garbage = self._prob.get(("gantry", "garbage"), 0.0)
         for line in lines:
+            if line == b"ok" and self._drop_ok > 0:  # `drop ok N`: the next N oks are lost
+                self._drop_ok -= 1
+                self.replies_dropped += 1
+                continue
+            if line.startswith(b"<") and self._garble_status > 0:  # `garble status N`
+                self._garble_status -= 1
+                line = line[: len(line) // 2] + b"\xff" + line[len(line) // 2 + 1:]
             if p_drop and (line == b"ok" or line.startswith(b"error:")) and self._rng.random() < p_drop:
                 self.replies_dropped += 1
                 continue
@@ -638,6 +647,15 @@ class VirtualRig:
                     raise ServeError("alarm: codes are 1..9")
                 self.grbl.trigger_alarm(code)
                 return {"ok": True}
+            if cmd == "pins" and len(args) == 1:
+                self.grbl.set_pins("" if args[0] == "-" else args[0].upper())
+                return {"ok": True, "pins": self.grbl.pins}
+            if cmd == "drop" and len(args) == 2 and args[0] == "ok":
+                self._drop_ok = int(args[1])
+                return {"ok": True}
+            if cmd == "garble" and len(args) == 2 and args[0] == "status":
+                self._garble_status = int(args[1])
+                return {"ok": True}
             if cmd == "disconnect" and len(args) in (1, 2):
                 self.disconnect(args[0], float(args[1]) if len(args) == 2 else None)
                 return {"ok": True}
@@ -645,7 +663,7 @@ class VirtualRig:
                 self.stop()
                 return {"ok": True}
             if cmd == "help":
-                return {"ok": True, "commands": ["status", "fault DEVICE.KIND=VALUE", "clear", "alarm CODE", "disconnect DEVICE [SECONDS]", "stop"]}
+                return {"ok": True, "commands": ["status", "fault DEVICE.KIND=VALUE", "clear", "alarm CODE", "pins LETTERS|-", "drop ok N", "garble status N", "disconnect DEVICE [SECONDS]", "stop"]}
         except (ServeError, ValueError) as exc:
             return {"ok": False, "error": str(exc)}
         return {"ok": False, "error": f"unknown command {line!r} (try help)"}
