@@ -113,6 +113,114 @@ def test_follow_tracks_a_planned_path(serve, tmp_path, capsys) -> None:
     assert s["final_position_mm"] == pytest.approx([72.5, 72.5], abs=0.05)
 
 
+def control(serve: dict, line: str) -> dict:
+    host, port = serve["control"].removeprefix("tcp://").rsplit(":", 1)
+    with socket.create_connection((host, int(port)), timeout=5) as s:
+        s.sendall(line.encode() + b"\n")
+        buf = b""
+        while not buf.endswith(b"\n"):
+            buf += s.recv(4096)
+    reply = json.loads(buf)
+    assert reply["ok"], reply
+    return reply
+
+
+@pytest.fixture
+def driver(serve):
+    """The GRBL driver on the virtual rig, homed, at rest at the token's centre."""
+    from rig.grbl import Grbl
+
+    g = Grbl.open(serve["gantry"])
+    try:
+        g.home()
+        g.move_to(72.5, 72.5, 6000)
+        g.wait(10)
+        g.drain_status()
+        yield g
+    finally:
+        control(serve, "pins -")
+        try:  # park near the switches: the next port open's homing is short
+            g.clear_fault()
+            if g.state == "Idle" and g.position_known:
+                g.move_to(12.0, 12.0, 6000)
+                g.wait(5)
+        except Exception:
+            pass
+        g.close()
+
+
+def a_path(g, duration_s: float = 4.0):
+    x0, y0 = g.position_mm()
+    t = np.linspace(0.0, duration_s, int(duration_s * 50) + 1)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / duration_s)
+    return t, x0 + 40.0 * s, y0 + 30.0 * s
+
+
+def stopped_and_responsive(serve: dict, g) -> None:
+    """The virtual machine at rest (its true speed 0, not held), and GRBL parses lines."""
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        st = control(serve, "status")["gantry"]
+        if st["speed_mm_s"] == 0.0 and st["state"] in ("Idle", "Alarm"):
+            break
+        time.sleep(0.05)
+    assert st["speed_mm_s"] == 0.0 and st["state"] in ("Idle", "Alarm"), st
+    g.clear_fault()
+    assert g.query("") == []
+
+
+@pytest.mark.parametrize(("pins", "what"), [("X", "X limit"), ("H", "feed hold")])
+def test_a_pin_mid_path_is_a_fault_that_stops_the_stream(serve, driver, pins, what) -> None:
+    """A limit switch ($21=0: no hard-limit alarm) or the pause button (the hold pin: GRBL holds)
+    during a path: `Pn:` in the reports, a fault, the machine stopped and responsive."""
+    from rig.grbl import GrblInterrupted
+
+    g = driver
+    g.follow(*a_path(g))
+    time.sleep(1.0)
+    control(serve, f"pins {pins}")
+    with pytest.raises(GrblInterrupted, match=what):
+        g.wait(5)
+    assert g.wait_stopped(5)
+    control(serve, "pins -")
+    x, y = g.position_mm()
+    assert not np.allclose((x, y), (112.5, 102.5), atol=1.0)  # it did not run to the end
+    stopped_and_responsive(serve, g)
+
+
+def test_a_noisy_link_skips_garbled_reports_and_recovers_a_lost_ok(serve, driver) -> None:
+    g = driver
+    n_bad, n_lost = g.n_bad_status, g.n_lost_ok
+    control(serve, "garble status 2")  # two unparseable reports: below 3 in 1 s, skipped
+    control(serve, "drop ok 1")  # the ok of the next line is lost on the link
+    g.follow(*a_path(g, 2.0))
+    g.wait(10)
+    assert g.fault is None
+    assert g.n_bad_status - n_bad == 2
+    assert g.n_lost_ok - n_lost == 1  # recovered from reports showing GRBL drained, no timeout
+    assert np.allclose(g.position_mm(), (112.5, 102.5), atol=0.1)
+    control(serve, "garble status 5")  # more than 3 in 1 s: a noisy link is a fault
+    with pytest.raises(Exception, match="unparseable status reports"):
+        for _ in range(40):
+            g.busy()
+            time.sleep(0.05)
+
+
+def test_an_alarm_mid_path_ends_in_a_stopped_responsive_machine(serve, driver) -> None:
+    """ALARM:9 (homing fail, not critical) during a path: a fault, the machine at rest, GRBL
+    answering; ALARM:1 (critical) leaves it needing a reset, which reset() gives."""
+    from rig.grbl import GrblAlarm
+
+    g = driver
+    g.follow(*a_path(g))
+    time.sleep(1.0)
+    control(serve, "alarm 9")
+    with pytest.raises(GrblAlarm):
+        g.wait(5)
+    assert g.wait_stopped(5)
+    stopped_and_responsive(serve, g)
+
+
 def test_an_alarm_mid_path_stops_with_a_typed_error(serve, tmp_path, capsys) -> None:
     """Last in this module: the alarm leaves the virtual machine needing a reset."""
     host, port = serve["control"].removeprefix("tcp://").rsplit(":", 1)
