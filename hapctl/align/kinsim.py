@@ -20,6 +20,11 @@ acceleration limits, and the records the rig would produce while it moves:
   frame says so in `crc_dropped`) and a few readings glitch by ~150 counts.
 
 Ground truth (`Episode.truth_at`) is the carriage position in the scene frame at any host time.
+
+Why it stays beside `sim.devices`: it is the alignment's test oracle and `hapctl bench align`'s
+generator, streams with known clock offsets, drift, lags, stalls and calibration error in
+closed form, generated in milliseconds without PyBullet; its carriage is a plan executed with
+a timing error, not a model of GRBL, so it does not compete with `sim.motion`.
 All randomness comes from one seed; the same seed gives the same episode bit for bit.
 """
 

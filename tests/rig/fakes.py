@@ -1,5 +1,12 @@
 """Fault-injecting fake devices on REAL pseudo-terminals (and a TCP socket for the camera).
 
+`FakeGrbl` stays for what the firmware-true emulator (`sim.grbl`, tests/rig/emulated.py, `hapctl
+sim serve`) cannot be made to do: faults below the protocol (another firmware's banner, a
+silent port, garbage lines, a port that vanishes mid-stream, reports that stop, a reset from
+nowhere, a machine built the other way round) on a real pty. Where timing or state matter, the
+driver's tests run on the emulator (tests/rig/test_grbl_on_emulator.py,
+tests/core/test_conformance.py, tests/rig/test_virtual_rig.py).
+
 Each fake is a thread on the master end of an `os.openpty()` pair playing the device; the
 driver under test opens the slave path with pyserial exactly as it would open /dev/ttyACM0.
 The fakes log what they received (real-time bytes with times, lines) so that fault tests can
