@@ -220,6 +220,7 @@ class SimGantry:
         self._status: list[GantryStatusRecord] = []
         x, y = self._planner.position_mm
         self._reported = (x, y)
+        self._reported_state = "Idle"
         self._target = (x, y)  # where the machine ends once everything sent has run
         self._plan_end_s = 0.0  # planned end time of what has been queued
         self._next_status_s = 0.0
@@ -287,7 +288,10 @@ class SimGantry:
         self._plan_end_s = t0 + duration
 
     def busy(self) -> bool:
-        return bool(self._segments or self._in_flight or self._planner.state != "Idle")
+        """True while segments wait or run, and until a report shows the machine at rest (as the
+        rig driver: the reported position is then final)."""
+        return bool(self._segments or self._in_flight or self._planner.state != "Idle"
+                    or self._reported_state != "Idle")
 
     def stop(self) -> None:
         self._segments.clear()
@@ -360,6 +364,7 @@ class SimGantry:
             rec = self._status_wait.popleft()
             self._status.append(rec)
             self._reported = (rec.x_mm, rec.y_mm)
+            self._reported_state = rec.state
             if self._pace is not None:
                 self._pace.report(rec.t_host_s - self._pace_t0, rec.x_mm, rec.y_mm)
         if p.state == "Idle" and not self._segments and not self._in_flight:
