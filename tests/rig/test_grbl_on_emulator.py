@@ -367,7 +367,7 @@ def test_the_pace_keeper_holds_the_delay_constant_near_full_limits() -> None:
             g.follow(*_lissajous())
             g.wait(30)
             tr = g.last_tracking
-            assert tr is not None and tr.n_reports > 150
+            assert tr is not None and tr.n_reports > 0.8 * tr.duration_s * g.config.follow_poll_hz
             rms[keep] = tr.rms_at_lag_mm
         finally:
             g.close()

@@ -98,7 +98,10 @@ def test_move_to_reaches_the_target_at_the_feed(rig: SimRig) -> None:
     rig.gantry.move_to(x0 + 40, y0 - 20, 1800)  # 30 mm/s
     elapsed = rig.run_until_idle()
     length = math.hypot(40, 20)
-    assert elapsed == pytest.approx(length / 30 + 30 / 500, abs=0.08)
+    # the move, then up to one report period (and its lag) until a report shows it at rest
+    cfg = rig.gantry.config
+    move_s = length / 30 + 30 / 500
+    assert move_s - 0.08 <= elapsed <= move_s + 1.0 / cfg.status_hz + cfg.report_lag_s + 0.08
     rig.advance(0.1)
     assert rig.gantry.position_mm() == pytest.approx((x0 + 40, y0 - 20))
     (cmd,) = rig.gantry.drain_commands()
