@@ -16,7 +16,7 @@ from hapctl.cli import (
     common,
     config_cmd,
     demo,
-    demo_run,
+    model_demo,
     plan,
     report,
     rig_cmd,
@@ -27,13 +27,14 @@ from hapctl.cli import (
 
 app = typer.Typer(
     name="hapctl",
+    rich_markup_mode=None,  # help text is plain: "[loop]" names a TOML table, not a style
     help="Active haptic exploration: plan, simulate, deploy and report.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-app.command("demo")(demo_run.demo)
-app.command("model-demo")(demo.demo)
+app.command("demo")(demo.demo)
+app.command("model-demo")(model_demo.demo)
 app.command("plan")(plan.plan)
 app.command("report")(report.report)
 app.command("study")(study_cmd.study)

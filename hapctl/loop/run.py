@@ -155,7 +155,7 @@ def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any =
                 raise ConfigError(f"loop.{name}: {value:g} is above the gantry's {cap:g}")
         vmax = loop.vmax_mm_s or vmax
         amax = loop.amax_mm_s2 or amax
-    return Limits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace=workspace)
+    return Limits(vmax_mm_s=vmax, amax_mm_s2=amax, workspace_mm=workspace)
 
 
 def _restore(explorer: Any, store_run: Any, last: int) -> int:
@@ -163,7 +163,7 @@ def _restore(explorer: Any, store_run: Any, last: int) -> int:
     import torch
 
     from hapctl.align import ClockEstimates
-    from rig.biotac import Tare
+    from hapctl.loop.tare import Tare
 
     ep = store_run.episodes[last]
     state = torch.load(io.BytesIO(ep.checkpoint), map_location="cpu", weights_only=True)
@@ -203,6 +203,10 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
 
     wall0 = time.perf_counter()
     lc = cfg.loop
+    if getattr(cfg.sim, "camera", False):
+        raise ConfigError("[sim] camera = true: lockstep runs take the camera's tag poses, not "
+                          "rendered frames (run the frames through the tracker with `hapctl sim "
+                          "serve` and `hapctl rig run`); remove the setting")
     scene = _load_scene(load_scene, scene_spec)
     workspace = tuple(float(v) for v in scene.workspace_mm)
     cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace))

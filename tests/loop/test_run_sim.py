@@ -145,6 +145,15 @@ def test_bad_config_field_is_named(tmp_path, capsys) -> None:
     assert code == 2 and "loop.budgte_mm" in err
 
 
+def test_the_camera_setting_is_refused_in_one_line(tmp_path, capsys) -> None:
+    cfg = tmp_path / "camera.toml"
+    cfg.write_text("[sim]\ncamera = true\n")
+    code = main(["sim", "run", "--out", str(tmp_path / "r"), "--no-report", "--config", str(cfg)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("error: [sim] camera = true"), err
+    assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
 def test_a_time_budget_ends_the_run_at_equal_time(small_config, tmp_path) -> None:
     """Equal time: with `budget_s` the run stops when its episodes have run that long (the
     last plan cut in time), whatever path that took; the path budget is not reached."""
@@ -196,3 +205,20 @@ def test_plan_limits_are_configuration_and_capped_by_the_gantry(small_config, tm
     assert (lim.vmax_mm_s, lim.amax_mm_s2) == (60.0, 500.0)
     with pytest.raises(ConfigError, match="vmax_mm_s: 130 is above the gantry's 120"):
         _limits(ws, Gantry, replace(lc, vmax_mm_s=130.0))
+
+
+class _CrashOnUnpickle:
+    """Unpickling this in the planner process raises outside its request handler: the process
+    dies with a traceback on its stderr."""
+
+    def __reduce__(self):
+        import operator
+
+        return (operator.truediv, (1, 0))
+
+
+def test_a_dying_planner_process_reports_its_traceback() -> None:
+    from hapctl.loop.planning import ErgodicWorker
+
+    with pytest.raises(RuntimeError, match=r"(?s)planner process died.*ZeroDivisionError"):
+        ErgodicWorker(_CrashOnUnpickle(), None)

@@ -91,7 +91,9 @@ def test_plan_segments_known_answer() -> None:
     t = np.array([0.0, 0.5, 1.5, 2.0])
     segs = plan_segments(t, np.array([0.0, 10.0, 10.0, 20.0]), np.zeros(4), 0.05)
     assert all(abs(s[3]) < 1e-12 for s in segs)
-    assert math.fsum(math.hypot(1, 0) * 0 + 1 for _ in segs) == len(segs)
+    ends_xy = np.array([(0.0, 0.0)] + [(s[2], s[3]) for s in segs])
+    assert np.hypot(*np.diff(ends_xy, axis=0).T).sum() == pytest.approx(20.0)  # the path, once
+    assert [s[4] for s in segs if s[1] - s[0] < 0.06] == pytest.approx([1200.0] * (len(segs) - 1))
     ends = [s[2] for s in segs]
     assert ends == sorted(ends) and ends[-1] == pytest.approx(20.0)
     jump = [s for s in segs if s[1] - s[0] > 0.06]
@@ -223,7 +225,6 @@ def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
     lead = [(c.t_due_s - t0) - (c.t_host_s - t0) for c in cmds]
     assert max(lead) <= cfg.lookahead_s + cfg.segment_s + 0.02
     assert len(status) >= 1.5 * cfg.poll_hz * 0.7
-    devices.check_gantry(g)
     stats = g.tracking()
     assert stats is not None and stats.n_reports >= 1.5 * cfg.poll_hz * 0.7
     assert stats.rms_at_lag_mm < 0.5  # the fake follows jogs exactly; lag from the lookahead

@@ -13,6 +13,7 @@ import pytest
 
 from rig.grbl import (
     Grbl,
+    GrblAlarm,
     GrblConfig,
     GrblError,
     GrblInterrupted,
@@ -20,8 +21,7 @@ from rig.grbl import (
     GrblProtocolError,
     PathError,
 )
-from sim.grbl import PROJECT_SETTINGS
-from sim.grbl import GrblConfig as EmuConfig
+from sim.grbl import PROJECT_SETTINGS, EmulatorConfig
 from tests.rig.emulated import EmulatedGrbl
 from tests.rig.polling import wait_for
 
@@ -121,6 +121,21 @@ def test_buffer_state_is_asked_for_and_the_mask_restored_on_close(rig) -> None:
     assert max(seen) <= g.config.max_queued_blocks  # the bound holds on the firmware's planner
     g.close()
     assert emu.do(lambda e: e.settings[10]) == 1
+
+
+def test_the_mask_is_restored_after_a_hard_limit_alarm_too(rig) -> None:
+    """GRBL halted by ALARM:1 answers nothing but a reset (protocol.c): close() resets it (no
+    motion: it is halted) and writes $10 back in Alarm; the position is lost."""
+    emu, g = rig
+    g.move_to(80.0, 60.0, 3000)
+    time.sleep(0.3)
+    emu.do(lambda e: e.trigger_alarm(1))
+    assert wait_for(lambda: g.fault is not None)
+    assert isinstance(g.fault, GrblAlarm) and g.fault.code == 1
+    assert emu.do(lambda e: e.settings[10]) == 3
+    g.close()
+    assert emu.do(lambda e: e.settings[10]) == 1
+    assert emu.do(lambda e: e.state) == "Alarm" and not g.position_known
 
 
 # --- fault stops ------------------------------------------------------------------------------
@@ -308,7 +323,7 @@ def test_an_unexpected_reset_sends_nothing_more(rig) -> None:
 
 def test_the_workspace_edge_never_gives_error_15() -> None:
     # travel 100.1 with a work offset of -0.3: X 99.8 at the edge is 100.100006 in float32
-    emu = EmulatedGrbl(EmuConfig(workspace_mm=(0.0, 0.0, 100.1, 100.1), start_mm=(50.0, 50.0),
+    emu = EmulatedGrbl(EmulatorConfig(workspace_mm=(0.0, 0.0, 100.1, 100.1), start_mm=(50.0, 50.0),
                                  settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0}))
     g = open_driver(emu)
     g.command("G10L2P1X0.3Y0")  # stored like GRBL's EEPROM: the next connection sees it
@@ -352,7 +367,7 @@ def test_the_pace_keeper_holds_the_delay_constant_near_full_limits() -> None:
             g.follow(*_lissajous())
             g.wait(30)
             tr = g.last_tracking
-            assert tr is not None and tr.n_reports > 150
+            assert tr is not None and tr.n_reports > 0.8 * tr.duration_s * g.config.follow_poll_hz
             rms[keep] = tr.rms_at_lag_mm
         finally:
             g.close()
