@@ -15,7 +15,7 @@ def study(
     budget_s: float = typer.Option(None, "--budget-s", help="Seconds every run spends under the equal-time protocol."),
     protocol: str = typer.Option("path", "--protocol", help="path (equal path length, the paper's), time (equal time) or both."),
     out: Path = typer.Option(..., "--out", help="Study directory (created; a study already there is continued)."),
-    config: Path = typer.Option(None, "--config", help="TOML run config every run starts from: \\[loop] \\[model] \\[align] \\[planner] \\[sim]."),
+    config: Path = typer.Option(None, "--config", help="TOML run config every run starts from: [loop] [model] [align] [planner] [sim]."),
     vary: list[str] = typer.Option([], "--vary", help="TABLE.FIELD=V1,V2: every strategy with each value instead (an ablation; the config's own value is the plain strategy); repeatable (their product)."),
     default_strategy: str = typer.Option(None, "--default-strategy", help="The arm ratios are taken against (default: the strategy `hapctl sim run` uses, when swept; else the first)."),
     executor: str = typer.Option("local", "--executor", help="local (a process pool over this machine's cores) or ray (tasks on a running Ray cluster)."),
