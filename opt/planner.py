@@ -60,6 +60,14 @@ class PlannerConfig:
     max_wall_s: hard wall-clock cap of one solve (s).
     end_at_rest: require zero velocity at the end of the plan.
     init_lanes: lanes of the initial lawnmower guess; 0 chooses from the reachable path length.
+    init: the initial guess of a cold solve: "lawnmower" (speed-modulated lanes over the
+        workspace), "tour" (a tour through points drawn from the target's mass, one per
+        interval, so time follows mass and thin shapes are followed), or "auto" (whichever of
+        the two has the lower objective; one evaluation each).
+    starts: cold solves from the best `starts` guesses (lawnmower, tour, then lawnmowers of
+        other lane counts), each with the full iteration budget; the lowest objective wins.
+    replan_s: receding horizon in the loop: run only the first replan_s seconds of every plan,
+        then replan from where it ended with the history (0: run whole plans).
     """
 
     horizon_s: float = 30.0
@@ -78,6 +86,9 @@ class PlannerConfig:
     max_wall_s: float = 30.0
     end_at_rest: bool = False
     init_lanes: int = 0
+    init: Literal["lawnmower", "tour", "auto"] = "lawnmower"
+    starts: int = 1
+    replan_s: float = 0.0
 
     def __post_init__(self) -> None:
         def pos(name: str, integer: bool = False) -> None:
@@ -100,6 +111,12 @@ class PlannerConfig:
             raise LimitsError(f"metric: must be 'kl' or 'fourier', got {self.metric!r}")
         if not (math.isfinite(self.fourier_weight) and self.fourier_weight >= 0):
             raise LimitsError(f"fourier_weight: must be >= 0, got {self.fourier_weight!r}")
+        if self.init not in ("lawnmower", "tour", "auto"):
+            raise LimitsError(f"init: must be 'lawnmower', 'tour' or 'auto', got {self.init!r}")
+        if isinstance(self.starts, bool) or not isinstance(self.starts, int) or not 1 <= self.starts <= 4:
+            raise LimitsError(f"starts: must be an integer in 1..4, got {self.starts!r}")
+        if not (math.isfinite(self.replan_s) and 0 <= self.replan_s <= self.horizon_s):
+            raise LimitsError(f"replan_s: must be in [0, horizon_s], got {self.replan_s!r}")
         if self.init_lanes < 0:
             raise LimitsError(f"init_lanes: must be >= 0, got {self.init_lanes!r}")
 
@@ -377,34 +394,45 @@ class Planner:
         self._bounds = (lbx, ubx)
 
         args: dict[str, Any] = {"lbx": lbx, "ubx": ubx, "lbg": self._lbg, "ubg": self._ubg}
+        w0, c0 = time.perf_counter(), time.process_time()
         if warm is not None and warm.z.size == self._nz:
             solver = self._solver_warm
             args["x0"] = np.clip(warm.z, lbx, ubx)
             if warm.lam_x is not None and warm.lam_g is not None:
                 args["lam_x0"] = warm.lam_x
                 args["lam_g0"] = warm.lam_g
+            guesses = [args["x0"]]
         else:
             solver = self._solver
-            args["x0"] = np.clip(self.initial_guess(P, (float(nx0), float(ny0)), (vx0, vy0)), lbx, ubx)
-        self._recorder.reset(self)
-        w0, c0 = time.perf_counter(), time.process_time()
-        sol = solver(**args)
+            guesses = [np.clip(g, lbx, ubx) for g in
+                       self.initial_guesses(target, P, (float(nx0), float(ny0)), (vx0, vy0))]
+        best: tuple[Any, ...] | None = None
+        iters = 0
+        for x0 in guesses:
+            args["x0"] = x0
+            self._recorder.reset(self)
+            sol = solver(**args)
+            stats = solver.stats()
+            st = str(stats.get("return_status", "unknown"))
+            iters += int(stats.get("iter_count", 0))
+            z = np.asarray(sol["x"]).ravel()
+            lx: np.ndarray | None = np.asarray(sol["lam_x"]).ravel()
+            lg: np.ndarray | None = np.asarray(sol["lam_g"]).ravel()
+            conv = st in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+            if not self._feasible(z):
+                rb = self._recorder.best
+                if rb is not None and self._feasible(rb):
+                    z, st, conv = rb, f"{st} (best feasible iterate)", False
+                else:
+                    z = self._brake_guess(float(nx0), float(ny0), vx0 / lim.vmax_mm_s, vy0 / lim.vmax_mm_s)
+                    st, conv = f"fallback: {st}", False
+                lx = lg = None
+            f = self._value(z) if not st.startswith("fallback") else math.inf
+            if best is None or f < best[0]:
+                best = (f, z, st, conv, lx, lg)
+        assert best is not None
+        _, z, status, converged, lam_x, lam_g = best
         solve_s, solve_cpu_s = time.perf_counter() - w0, time.process_time() - c0
-        stats = solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        iters = int(stats.get("iter_count", 0))
-        z = np.asarray(sol["x"]).ravel()
-        lam_x: np.ndarray | None = np.asarray(sol["lam_x"]).ravel()
-        lam_g: np.ndarray | None = np.asarray(sol["lam_g"]).ravel()
-        converged = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        if not self._feasible(z):
-            best = self._recorder.best
-            if best is not None and self._feasible(best):
-                z, status, converged = best, f"{status} (best feasible iterate)", False
-            else:
-                z = self._brake_guess(float(nx0), float(ny0), vx0 / lim.vmax_mm_s, vy0 / lim.vmax_mm_s)
-                status, converged = f"fallback: {status}", False
-            lam_x = lam_g = None
         traj = self._trajectory(z, sx, sy, vx0, vy0)
         pts = np.asarray(self._points_fn(z))
         kl, erg = self.objective.terms(np.concatenate([pts[0], pts[1]]))
@@ -504,12 +532,115 @@ class Planner:
         z = np.concatenate([np.zeros(4 * (N + 1)), A.T.ravel()])
         return self._integrate(z, nx0, ny0, nvx, nvy)
 
-    def initial_guess(self, P: np.ndarray, start: tuple[float, float], v0: tuple[float, float]) -> np.ndarray:
+    def _value(self, z: np.ndarray) -> float:
+        pts = np.asarray(self._points_fn(z))
+        return self.objective.value(np.concatenate([pts[0], pts[1]]))
+
+    def initial_guesses(self, target: TargetGrid, P: np.ndarray, start: tuple[float, float],
+                        v0: tuple[float, float]) -> list[np.ndarray]:
+        """The cold starts of a solve, best first (config `init`, `starts`)."""
+        cfg = self.config
+        mower = self.initial_guess(P, start, v0)
+        if cfg.init == "lawnmower" and cfg.starts == 1:
+            return [mower]
+        nf = 2 * cfg.kl_grid
+        F = _resample(target, self.limits.workspace, nf, nf)
+        tour = self.tour_guess(F / F.sum(), start, v0)
+        cands = [mower, tour]
+        if cfg.init == "tour":
+            cands = [tour, mower]
+        elif cfg.init == "auto":
+            cands.sort(key=self._value)
+        if cfg.starts > 2:
+            base = cfg.init_lanes or self._lanes()
+            for n in (max(2, round(base * 0.7)), round(base * 1.4)):
+                cands.append(self.initial_guess(P, start, v0, lanes=n))
+        return cands[: cfg.starts]
+
+    def _lanes(self) -> int:
+        cfg, lim = self.config, self.limits
+        return int(np.clip(round(0.55 * lim.vmax_mm_s * cfg.horizon_s / self.W), 2, 60))
+
+    def tour_guess(self, F: np.ndarray, start: tuple[float, float], v0: tuple[float, float]) -> np.ndarray:
+        """A tour through one point per control interval drawn from the target mass F (an
+        (n, n) grid over the workspace, rows y): systematic sampling along a serpentine scan of
+        the cells (spread inside a cell by a low-discrepancy offset), ordered by nearest
+        neighbours from the start and improved by 2-opt, then timed so every point gets the
+        same time unless the speed limit needs more (normalised units)."""
+        N, n = self.N, F.shape[0]
+        rows = np.arange(n)[:, None] * n + np.arange(n)[None, :]
+        rows[1::2] = rows[1::2, ::-1]
+        order = rows.ravel()
+        cum = np.cumsum(F.ravel()[order])
+        u = (np.arange(N) + 0.5) / N * cum[-1]
+        idx = order[np.minimum(np.searchsorted(cum, u), order.size - 1)]
+        i, j = np.divmod(idx, n)
+        k = np.arange(N)
+        ox, oy = (0.5 + k * 0.7548776662) % 1.0, (0.5 + k * 0.5698402910) % 1.0
+        pts = np.column_stack([(j + ox) / n, (i + oy) / n])
+        scale = np.array([self.W, self.H])
+        # nearest-neighbour order from the start, then 2-opt (open path)
+        left = list(range(N))
+        cur = np.array(start, float)
+        seq = []
+        for _ in range(N):
+            d = np.hypot(*((pts[left] - cur) * scale).T)
+            m = left.pop(int(np.argmin(d)))
+            seq.append(m)
+            cur = pts[m]
+        path = np.vstack([np.array(start, float)[None, :], pts[seq]])
+        pm = path * scale
+        for _ in range(4 * N):
+            a, b = pm[:-1], pm[1:]
+            dab = np.hypot(*(a - b).T)
+            dac = np.hypot(a[:, None, 0] - a[None, :, 0], a[:, None, 1] - a[None, :, 1])
+            dbd = np.hypot(b[:, None, 0] - b[None, :, 0], b[:, None, 1] - b[None, :, 1])
+            gain = dab[:, None] + dab[None, :] - dac - dbd
+            gain = np.triu(gain, 1)
+            # reversing the tail (an open end) is a move too
+            tail = dab - np.hypot(*(a - pm[-1]).T)
+            gi = np.unravel_index(int(np.argmax(gain)), gain.shape)
+            ti = int(np.argmax(tail))
+            if max(gain[gi], tail[ti]) <= 1e-9:
+                break
+            if gain[gi] >= tail[ti]:
+                p, q = int(gi[0]), int(gi[1])
+                pm[p + 1: q + 1] = pm[p + 1: q + 1][::-1].copy()
+            else:
+                pm[ti + 1:] = pm[ti + 1:][::-1].copy()
+        path = pm / scale
+        seg = np.hypot(*np.diff(pm, axis=0).T)
+        vmax = 0.8 * self.limits.vmax_mm_s
+        T = self.config.horizon_s
+        travel = seg / vmax
+        lo, hi = 0.0, T
+        for _ in range(60):
+            c = 0.5 * (lo + hi)
+            if np.sum(np.maximum(travel, c)) > T:
+                hi = c
+            else:
+                lo = c
+        tt = np.concatenate([[0.0], np.cumsum(np.maximum(travel, lo))])
+        return self._guess_from_path(path, tt, v0)
+
+    def _guess_from_path(self, path: np.ndarray, tt: np.ndarray, v0: tuple[float, float]) -> np.ndarray:
+        lim, N = self.limits, self.N
+        tk = np.arange(self.NT + 1) * self.dt
+        X = np.vstack([np.interp(tk, tt, path[:, 0]), np.interp(tk, tt, path[:, 1])])
+        Vn = np.gradient(X, self.dt, axis=1) * np.array([[self.W], [self.H]]) / lim.vmax_mm_s
+        Vn[:, 0] = np.array(v0) / lim.vmax_mm_s
+        Vn[:, N + 1:] = 0.0
+        X[:, N + 1:] = X[:, N: N + 1]
+        An = np.diff(Vn, axis=1) / self._cvv
+        return np.concatenate([X.T.ravel(), np.clip(Vn, -1, 1).T.ravel(), np.clip(An, -1, 1).T.ravel()])
+
+    def initial_guess(self, P: np.ndarray, start: tuple[float, float], v0: tuple[float, float],
+                      lanes: int = 0) -> np.ndarray:
         """A lawnmower through the workspace, entered from the start, whose speed is modulated
         so that the time spent near each point follows the target mass P (normalised units)."""
-        cfg, lim, N = self.config, self.limits, self.N
+        cfg, lim = self.config, self.limits
         n = P.shape[0]
-        lanes = cfg.init_lanes or int(np.clip(round(0.55 * lim.vmax_mm_s * cfg.horizon_s / self.W), 2, 60))
+        lanes = lanes or cfg.init_lanes or self._lanes()
         h = 1.0 / lanes
         pts = [np.array(start, float)]
         corner_y = 0.5 * h if start[1] <= 0.5 else 1.0 - 0.5 * h
@@ -540,14 +671,7 @@ class Planner:
             else:
                 hi = c
         tt = np.concatenate([[0.0], np.cumsum(seg / np.minimum(vmax_n, c / dens))])
-        tk = np.arange(self.NT + 1) * self.dt
-        X = np.vstack([np.interp(tk, tt, path[:, 0]), np.interp(tk, tt, path[:, 1])])
-        Vn = np.gradient(X, self.dt, axis=1) * np.array([[self.W], [self.H]]) / lim.vmax_mm_s
-        Vn[:, 0] = np.array(v0) / lim.vmax_mm_s
-        Vn[:, N + 1:] = 0.0
-        X[:, N + 1:] = X[:, N: N + 1]
-        An = np.diff(Vn, axis=1) / self._cvv
-        return np.concatenate([X.T.ravel(), np.clip(Vn, -1, 1).T.ravel(), np.clip(An, -1, 1).T.ravel()])
+        return self._guess_from_path(path, tt, v0)
 
 
 class _Recorder:
