@@ -48,14 +48,17 @@ REFERENCE_OBJ_CHANGE_TOL = 1e-7
 REFERENCE_STARTS: tuple[tuple[str, int], ...] = (("tour", 0), ("lawnmower", 14))
 
 
-def _centres(n: int = N_CELLS, sub: int = 4) -> tuple[np.ndarray, np.ndarray]:
+SUB = 10  # supersamples per cell and axis of the rendered shapes (a 1 mm band is ~7 of them)
+
+
+def _centres(n: int = N_CELLS, sub: int = SUB) -> tuple[np.ndarray, np.ndarray]:
     """Supersampled cell coordinates (mm): arrays (n * sub, n * sub) of x and y."""
     c = (np.arange(n * sub) + 0.5) * TOKEN_MM / (n * sub)
     X, Y = np.meshgrid(c, c, indexing="xy")
     return X, Y
 
 
-def _pool(fine: np.ndarray, sub: int = 4) -> np.ndarray:
+def _pool(fine: np.ndarray, sub: int = SUB) -> np.ndarray:
     n = fine.shape[0] // sub
     return fine.reshape(n, sub, n, sub).mean(axis=(1, 3))
 
@@ -147,7 +150,8 @@ def synthetic_targets(seed: int = FAMILY_SEED) -> dict[str, np.ndarray]:
             band = np.maximum(band, polyline(np.array([c, np.clip(end, 8, TOKEN_MM - 8)]), w))
         out[f"junction_{kind}"] = band
     # rings: a small circle, a large ellipse, two rings side by side
-    out["ring_small"] = ring(*pt(50.0), 22.0, 22.0, 2.0)
+    c = pt(50.0)
+    out["ring_small"] = ring(float(c[0]), float(c[1]), 22.0, 22.0, 2.0)
     out["ring_ellipse"] = ring(72.5 + u(-8, 8), 72.5 + u(-8, 8), 55.0, 35.0, 1.5, u(0, math.pi))
     out["rings_two"] = np.maximum(ring(42.0, 72.5 + u(-20, 20), 24.0, 24.0, 2.5),
                                   ring(105.0, 72.5 + u(-20, 20), 18.0, 18.0, 1.5))

@@ -183,6 +183,14 @@ class Explorer:
     def ergodic(self) -> bool:
         return self.cfg.strategy in ERGODIC
 
+    @property
+    def replan_s(self) -> float:
+        """Receding horizon (`[planner] replan_s` > 0, ergodic strategies): an episode runs only
+        the first replan_s seconds of its plan, and the next plan starts where it ended, from
+        rest (the gantry stops between episodes), with the history; inf: whole plans."""
+        r = float(getattr(self.parts.planner, "replan_s", 0.0) or 0.0)
+        return r if (r > 0 and self.ergodic) else math.inf
+
     def _worker_pool(self) -> ErgodicWorker:
         if self._worker is None:
             self._worker = ErgodicWorker(self.parts.limits, self.parts.planner)
@@ -305,7 +313,7 @@ class Explorer:
         t_start = self.plant.now()
         all_frames: list[Any] = list(self._recent.frames)
         while self.left_mm() > 1e-6 and self.left_s() > 1e-6:
-            plan = truncate_time(truncate(plan, self.left_mm()), self.left_s())
+            plan = truncate_time(truncate(plan, self.left_mm()), min(self.left_s(), self.replan_s))
             tr = plan.traj
             while self.plant.gantry.busy():  # plans start from rest where the last one ended
                 self.plant.advance(0.02)
@@ -387,7 +395,8 @@ class Explorer:
                         target_next, _ = self.current_target(xr, cr)
                         self.history.append((tr.t, tr.x, tr.y))
                         plan_submit_t = now
-                        next_plan = (target_next, self.request_plan(target_next, tr.end_state()))
+                        nxt = tr.end_state() if not math.isfinite(self.replan_s) else (*tr.end_state()[:2], 0.0, 0.0)
+                        next_plan = (target_next, self.request_plan(target_next, nxt))
                     self.progress.update(episode=k, path_mm=self.spent_mm, samples=trainer.n_samples,
                                          train_loss=loss, phase="collecting")
             finally:
