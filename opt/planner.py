@@ -86,7 +86,7 @@ class PlannerConfig:
     max_wall_s: float = 30.0
     end_at_rest: bool = False
     init_lanes: int = 0
-    init: Literal["lawnmower", "tour", "auto"] = "lawnmower"
+    init: Literal["lawnmower", "tour", "auto"] = "auto"
     starts: int = 1
     replan_s: float = 0.0
 
