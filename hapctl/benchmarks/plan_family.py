@@ -42,7 +42,7 @@ DATA_FILE = DATA_DIR / "plan_family.npz"
 HASH_FILE = DATA_DIR / "plan_family.sha256"
 
 # the reference solve: several starts, long, large memory, tight stopping
-REFERENCE_MAX_ITER = 500
+REFERENCE_MAX_ITER = 300
 REFERENCE_LBFGS_MEMORY = 20
 REFERENCE_OBJ_CHANGE_TOL = 1e-7
 REFERENCE_STARTS: tuple[tuple[str, int], ...] = (("tour", 0), ("lawnmower", 14))
@@ -281,12 +281,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=FAMILY_SEED)
     ap.add_argument("--cache", type=Path, default=None, help="keep each target's reference here (resumable)")
     ap.add_argument("--synthetic-only", action="store_true", help="only the generated targets (no runs)")
+    ap.add_argument("--reverse", action="store_true", help="solve in reverse order (a second process on the same cache)")
     a = ap.parse_args(argv)
     targets = synthetic_targets(a.seed)
     if not a.synthetic_only:
         targets.update(entropy_targets(a.runs))
     refs: dict[str, dict[str, Any]] = {}
-    for name, v in targets.items():
+    for name in (sorted(targets, reverse=True) if a.reverse else list(targets)):
+        v = targets[name]
         t0 = time.process_time()
         cached = a.cache / f"{name}.json" if a.cache else None
         if cached is not None and cached.is_file():
