@@ -80,7 +80,7 @@ class PlannerConfig:
     fourier_weight: float = 25.0
     points_per_interval: int = 4
     max_iter: int = 70
-    obj_change_tol: float = 1e-4
+    obj_change_tol: float = 1e-5
     acceptable_iter: int = 8
     lbfgs_memory: int = 6
     max_wall_s: float = 30.0

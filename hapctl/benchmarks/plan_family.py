@@ -42,7 +42,7 @@ DATA_FILE = DATA_DIR / "plan_family.npz"
 HASH_FILE = DATA_DIR / "plan_family.sha256"
 
 # the reference solve: several starts, long, large memory, tight stopping
-REFERENCE_MAX_ITER = 300
+REFERENCE_MAX_ITER = 200
 REFERENCE_LBFGS_MEMORY = 20
 REFERENCE_OBJ_CHANGE_TOL = 1e-7
 REFERENCE_STARTS: tuple[tuple[str, int], ...] = (("tour", 0), ("lawnmower", 14))
@@ -282,10 +282,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cache", type=Path, default=None, help="keep each target's reference here (resumable)")
     ap.add_argument("--synthetic-only", action="store_true", help="only the generated targets (no runs)")
     ap.add_argument("--reverse", action="store_true", help="solve in reverse order (a second process on the same cache)")
+    ap.add_argument("--scenes", nargs="*", default=list(SCENES), help="scenes whose runs give entropy targets")
+    ap.add_argument("--no-save", action="store_true", help="only fill the cache")
     a = ap.parse_args(argv)
     targets = synthetic_targets(a.seed)
     if not a.synthetic_only:
-        targets.update(entropy_targets(a.runs))
+        targets.update(entropy_targets(a.runs, tuple(a.scenes)))
     refs: dict[str, dict[str, Any]] = {}
     for name in (sorted(targets, reverse=True) if a.reverse else list(targets)):
         v = targets[name]
@@ -306,7 +308,8 @@ def main(argv: list[str] | None = None) -> None:
     meta = {"seed": a.seed, "scenes": list(SCENES), "max_iter": REFERENCE_MAX_ITER,
             "lbfgs_memory": REFERENCE_LBFGS_MEMORY, "obj_change_tol": REFERENCE_OBJ_CHANGE_TOL,
             "starts": [list(x) for x in REFERENCE_STARTS]}
-    print(save_family(a.out, targets, refs, meta))
+    if not a.no_save:
+        print(save_family(a.out, targets, refs, meta))
 
 
 if __name__ == "__main__":
