@@ -87,7 +87,7 @@ class PlannerConfig:
     end_at_rest: bool = False
     init_lanes: int = 0
     init: Literal["lawnmower", "tour", "auto"] = "auto"
-    starts: int = 1
+    starts: int = 2
     replan_s: float = 0.0
 
     def __post_init__(self) -> None:
