@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rig.session import check_gantry
+from rig.session import probe_gantry
 from tests.rig.fakes import FakeGrbl
 
 pytestmark = pytest.mark.pty
@@ -13,7 +13,7 @@ pytestmark = pytest.mark.pty
 def test_the_homing_lock_is_a_warning() -> None:
     fake = FakeGrbl(alarm_at_start=True)  # $22=1, in Alarm with [MSG:'$H'|'$X' to unlock]
     try:
-        r = check_gantry(fake.port)
+        r = probe_gantry(fake.port)
     finally:
         fake.close()
     assert r["state"] == "Alarm" and r["homing"]
@@ -25,7 +25,7 @@ def test_an_alarm_on_a_machine_without_homing_still_fails() -> None:
     fake = FakeGrbl(alarm_at_start=True)
     fake.settings[22] = "0"
     try:
-        r = check_gantry(fake.port)
+        r = probe_gantry(fake.port)
     finally:
         fake.close()
     assert not r["ok"] and any("Alarm" in m for m in r["reasons"]), r
