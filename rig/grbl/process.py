@@ -44,7 +44,10 @@ def _unpack_exc(module: str, name: str, args: tuple[Any, ...], state: dict[str, 
         cls = getattr(builtins, name, None)
     if not (isinstance(cls, type) and issubclass(cls, BaseException)):
         return E.GrblFault(f"{name}: {args[0] if args else ''}")
-    exc = cls.__new__(cls)
+    try:  # without __init__: a fault's args are its message, not its constructor's arguments
+        exc = cls.__new__(cls)
+    except TypeError:  # a second base with its own layout (OSError: GrblTimeout, GrblDisconnected)
+        exc = cls(*args)
     exc.args = args
     try:
         vars(exc).update(state)
