@@ -2,17 +2,8 @@
 codec is `wire.bridge` (shared with the simulated bridge in `sim`); the tare (normalisation) is
 the loop's, `hapctl.loop.tare`.
 
-Frame (little-endian, 100 frames/s; docs/biotac-bridge.md):
-
-    offset size field
-    0      2    sync 0xA5 0x5A
-    2      1    version = 1
-    3      1    flags: bit0 = pdc, tac, tdc present; bits 1-7 zero
-    4      4    seq, uint32, +1 per frame (wraps at 2^32)
-    8      8    t_device_us, uint64, bridge clock at the end of the electrode scan
-    16     38   19 electrodes, uint16, 12-bit counts
-    54     0/6  pdc, tac, tdc, uint16 (when flags bit0)
-    end    2    CRC-16/CCITT-FALSE over bytes 2 .. end-1 (binascii.crc_hqx(data, 0xFFFF))
+The frame layout (little-endian, 100 frames/s) is documented once, in `wire.bridge` and
+docs/biotac-bridge.md.
 
 `FrameDecoder` is the streaming decoder (resynchronises on the sync bytes, drops and counts
 frames with a bad CRC, counts garbage bytes, gaps and out-of-order frames, unwraps seq).

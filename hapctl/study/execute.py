@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,9 +121,6 @@ def save_result(run_dir: Path, result: dict[str, Any]) -> None:
 def load_result(run_dir: Path) -> dict[str, Any] | None:
     path = run_dir / RESULT
     return json.loads(path.read_text()) if path.exists() else None
-
-
-Submit = Callable[[Task], Any]
 
 
 class LocalExecutor:
