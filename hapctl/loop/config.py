@@ -50,6 +50,10 @@ class LoopConfig:
     """Lane spacing of the dense raster pass that collects the held-out test set (mm)."""
     test_speed_mm_s: float = 60.0
     """Speed of the test raster pass (mm/s)."""
+    test_axes: Literal["x", "xy"] = "xy"
+    """Directions of the test raster's lanes: "xy", a pass along x and one along y (a model
+    conditioned on the sensor's velocity is scored in both directions; docs/science.md §8), or
+    "x", the one pass along x that every run before it was scored on."""
     feature_radius_mm: float = 5.0
     """Cells within this distance of an edge or object count as feature cells in the metrics (mm)."""
     tare_span_counts: float = 800.0
@@ -82,6 +86,7 @@ class LoopConfig:
         check(self.baseline_speed_mm_s > 0, "loop.baseline_speed_mm_s", "must be positive")
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
+        check(self.test_axes in ("x", "xy"), "loop.test_axes", "must be \"x\" or \"xy\"")
         check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")
         check(self.ceiling_lane_mm > 0, "loop.ceiling_lane_mm", "must be positive")

@@ -7,8 +7,8 @@
   two passes, window by window (the physics is deterministic, so the windows pair up by index);
 - `ceiling_mse`: the CVAE of the run's `[model]` trained offline to convergence on an
   independent dense raster of the scene (lanes `ceiling_lane_mm` apart, midway between the test
-  lanes, independent noise), evaluated on the test set like the run's model: what this model
-  family does with ample data.
+  lanes, in the test set's directions, independent noise), evaluated on the test set like the
+  run's model: what this model family does with ample data.
 
 Each comes overall and on the feature cells (`*_features`). `explained(mse, ...)` is the share of
 the explainable variance a model explains: (test_var - mse) / (test_var - noise_floor).
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from hapctl.errors import DataError
-from hapctl.loop.testset import TestSet, cache_dir, cache_key, cached_sim_testset, scene_digest
+from hapctl.loop.testset import TestSet, cache_dir, cache_key, scene_digest, sim_testset
 
 NOISE_SEED = 1  # the second pass's noise stream (any seed other than none)
 CEILING_NOISE_SEED = 2
@@ -81,16 +81,23 @@ def noise_floor(x_a: np.ndarray, x_b: np.ndarray) -> float:
 
 
 def paired(a: TestSet, b: TestSet) -> tuple[np.ndarray, np.ndarray]:
-    """Indices pairing the windows of two passes of one raster (same positions to 0.01 mm)."""
-    n = min(len(a), len(b))
-    if n == 0:
-        raise DataError("a pass of the test raster has no windows")
-    same = np.all(np.abs(a.c[:n] - b.c[:n]) < 1e-2, axis=1)
-    if same.mean() < 0.99:
-        raise DataError("the two passes of the test raster did not follow the same path "
-                        f"({100 * (1 - same.mean()):.1f} % of the windows differ)")
-    idx = np.flatnonzero(same)
-    return idx, idx
+    """Indices pairing the windows of two passes of one raster (same positions to 0.01 mm);
+    joined sets (lanes along x, then along y) pair pass by pass."""
+    pa, pb = a.passes(), b.passes()
+    if len(pa) != len(pb):
+        raise DataError(f"the test set has {len(pa)} passes, its repeat {len(pb)}")
+    ia, ib = [], []
+    for wa, wb in zip(pa, pb, strict=True):
+        n = min(len(wa), len(wb))
+        if n == 0:
+            raise DataError("a pass of the test raster has no windows")
+        same = np.all(np.abs(a.c[wa[:n]] - b.c[wb[:n]]) < 1e-2, axis=1)
+        if same.mean() < 0.99:
+            raise DataError("the two passes of the test raster did not follow the same path "
+                            f"({100 * (1 - same.mean()):.1f} % of the windows differ)")
+        ia.append(wa[:n][same])
+        ib.append(wb[:n][same])
+    return np.concatenate(ia), np.concatenate(ib)
 
 
 def block_split(n: int, block: int = 200, every: int = 10, guard: int = 2
@@ -169,19 +176,21 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
 
     from hapctl.config import to_mapping
 
-    repeat = cached_sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
-                                loop.feature_radius_mm, directory, noise_seed=NOISE_SEED)
+    axes = loop.test_axes
+    repeat = sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
+                         loop.feature_radius_mm, axes, directory, noise_seed=NOISE_SEED)
     lane = loop.ceiling_lane_mm
     dense = None
-    if loop.ceiling_max_steps > 0:
-        dense = cached_sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
-                                   loop.feature_radius_mm, directory,
-                                   noise_seed=CEILING_NOISE_SEED, offset_mm=lane / 2)
+    if loop.ceiling_max_steps > 0:  # the ceiling trains on a dense raster in the test's directions
+        dense = sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
+                            loop.feature_radius_mm, axes, directory,
+                            noise_seed=CEILING_NOISE_SEED, offset_mm=lane / 2)
+    extra = {} if axes == "x" else {"axes": axes}  # the along-x levels keep their keys
     digest = cache_key(
         scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
         seed=seed, lane=loop.test_lane_mm, speed=loop.test_speed_mm_s,
         radius=loop.feature_radius_mm, ceiling_lane=lane, steps=loop.ceiling_max_steps,
-        model=to_mapping(model_config), tare=tare.to_mapping(), format=2)
+        model=to_mapping(model_config), tare=tare.to_mapping(), format=2, **extra)
     folder = (directory or cache_dir()) / "levels"
     path = folder / f"{scene.name}-{seed}-{digest}.json"
     if path.exists():

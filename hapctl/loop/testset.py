@@ -28,14 +28,34 @@ class TestSet:
     counts: np.ndarray  # (N, 3, 19) int: three consecutive readings, oldest first
     c: np.ndarray  # (N, 2) mm: true position at the last reading
     feature: np.ndarray  # (N,) bool: within the feature radius of an edge or object
+    v: np.ndarray | None = None  # (N, 2) mm/s, set when passes are joined (`join`)
+    pass_id: np.ndarray | None = None  # (N,) int: which joined pass each window comes from
 
     def __len__(self) -> int:
         return int(self.c.shape[0])
+
+    @staticmethod
+    def join(parts: list[TestSet]) -> TestSet:
+        """Several passes as one set; each keeps its own velocities and its pass number."""
+        if len(parts) == 1:
+            return parts[0]
+        return TestSet(np.concatenate([p.counts for p in parts]), np.concatenate([p.c for p in parts]),
+                       np.concatenate([p.feature for p in parts]),
+                       np.concatenate([p.velocity() for p in parts]),
+                       np.concatenate([np.full(len(p), k) for k, p in enumerate(parts)]))
+
+    def passes(self) -> list[np.ndarray]:
+        """The window indices of each pass, in order."""
+        if self.pass_id is None:
+            return [np.arange(len(self))]
+        return [np.flatnonzero(self.pass_id == k) for k in np.unique(self.pass_id)]
 
     def velocity(self, period_s: float = 0.01) -> np.ndarray:
         """(N, 2) mm/s: the velocity over each window's last reading, from the true positions of
         consecutive windows (the pass keeps every window, one per reading); the first window of
         the pass takes its successor's."""
+        if self.v is not None:
+            return np.asarray(self.v, dtype=np.float64)
         c = np.asarray(self.c, dtype=np.float64)
         if len(c) < 2:
             return np.zeros_like(c)
@@ -62,9 +82,14 @@ def windows_from_frames(seq: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 
 def raster_lanes(workspace_mm: tuple[float, float, float, float], lane_mm: float,
-                 margin_mm: float = 0.5, offset_mm: float = 0.0) -> np.ndarray:
+                 margin_mm: float = 0.5, offset_mm: float = 0.0, axis: str = "x") -> np.ndarray:
     """Corner points of a lawnmower over the workspace: lanes along x, `lane_mm` apart in y
-    (the first `offset_mm` above the lowest)."""
+    (the first `offset_mm` above the lowest); with `axis="y"` the same with x and y swapped."""
+    if axis not in ("x", "y"):
+        raise DataError(f"raster axis must be 'x' or 'y', got {axis!r}")
+    if axis == "y":
+        x0, y0, x1, y1 = workspace_mm
+        return raster_lanes((y0, x0, y1, x1), lane_mm, margin_mm, offset_mm)[:, ::-1].copy()
     x0, y0, x1, y1 = workspace_mm
     xa, xb = x0 + margin_mm, x1 - margin_mm
     ys = np.arange(y0 + margin_mm + offset_mm, y1 - margin_mm + 1e-9, lane_mm)
@@ -77,14 +102,15 @@ def raster_lanes(workspace_mm: tuple[float, float, float, float], lane_mm: float
 
 def collect_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
                         speed_mm_s: float, feature_radius_mm: float, noise_seed: int | None = None,
-                        offset_mm: float = 0.0) -> TestSet:
+                        offset_mm: float = 0.0, axis: str = "x") -> TestSet:
     """Run the raster pass in a fresh lockstep simulator and window its readings. With
-    `noise_seed` the same BioTac unit reads with independent noise (sim.world.World)."""
+    `noise_seed` the same BioTac unit reads with independent noise (sim.world.World); `axis`
+    is the direction of the lanes (the loop's test set runs along x)."""
     from hapctl.loop.plants import SimPlant
 
     plant = SimPlant.create(scene, world_config, seed=seed, noise_seed=noise_seed)
     try:
-        pts = raster_lanes(scene.workspace_mm, lane_mm, offset_mm=offset_mm)
+        pts = raster_lanes(scene.workspace_mm, lane_mm, offset_mm=offset_mm, axis=axis)
         feed = speed_mm_s * 60.0
         gantry = plant.gantry
         gantry.move_to(float(pts[0, 0]), float(pts[0, 1]), feed)
@@ -134,12 +160,14 @@ def cache_key(**parts: Any) -> str:
 def cached_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
                        speed_mm_s: float, feature_radius_mm: float,
                        directory: Path | None = None, noise_seed: int | None = None,
-                       offset_mm: float = 0.0) -> TestSet:
+                       offset_mm: float = 0.0, axis: str = "x") -> TestSet:
     """`collect_sim_testset`, cached by scene content, seed and every setting that shapes it."""
     from hapctl.config import to_mapping
 
-    extra = {} if noise_seed is None and offset_mm == 0.0 else {"noise_seed": noise_seed,
-                                                                "offset_mm": offset_mm}
+    extra: dict[str, Any] = {} if noise_seed is None and offset_mm == 0.0 else {
+        "noise_seed": noise_seed, "offset_mm": offset_mm}
+    if axis != "x":  # keys of the loop's own (along-x) test sets stay as they were
+        extra["axis"] = axis
     digest = cache_key(
         scene=scene_digest(scene), workspace=list(scene.workspace_mm),
         world=to_mapping(world_config) if world_config is not None else None,
@@ -151,9 +179,25 @@ def cached_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
         with np.load(path) as z:
             return TestSet(z["counts"], z["c"], z["feature"])
     ts = collect_sim_testset(scene, world_config, seed, lane_mm, speed_mm_s, feature_radius_mm,
-                             noise_seed, offset_mm)
+                             noise_seed, offset_mm, axis)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
     np.savez(tmp, counts=ts.counts, c=ts.c, feature=ts.feature)
     os.replace(tmp, path)
     return ts
+
+
+TEST_AXES = ("x", "xy")
+
+
+def sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float, speed_mm_s: float,
+                feature_radius_mm: float, axes: str = "xy", directory: Path | None = None,
+                noise_seed: int | None = None, offset_mm: float = 0.0) -> TestSet:
+    """The test raster of `[loop] test_axes`: lanes along x (`"x"`, the paper's single raster), or
+    a pass along x and one along y joined (`"xy"`): a model trained on paths run mostly one way
+    is then scored in the other direction too. Each pass is cached by `cached_sim_testset`."""
+    if axes not in TEST_AXES:
+        raise DataError(f"test axes must be one of {', '.join(TEST_AXES)}, got {axes!r}")
+    return TestSet.join([cached_sim_testset(scene, world_config, seed, lane_mm, speed_mm_s,
+                                            feature_radius_mm, directory, noise_seed, offset_mm, axis)
+                         for axis in axes])
