@@ -16,6 +16,7 @@ from hapctl.cli import (
     common,
     config_cmd,
     demo,
+    diagnose,
     model_demo,
     plan,
     report,
@@ -38,6 +39,7 @@ app.command("model-demo")(model_demo.demo)
 app.command("plan")(plan.plan)
 app.command("report")(report.report)
 app.command("study")(study_cmd.study)
+app.command("diagnose")(diagnose.diagnose)
 app.add_typer(bench.app, name="bench")
 app.add_typer(sim_cmd.app, name="sim")
 app.add_typer(scenes.app, name="scenes")

@@ -100,12 +100,24 @@ def load_model(path: str | Path, config: ModelConfig | None = None) -> CVAE:
     """A CVAE with the weights of checkpoint `path` (eval mode). With `config`, the checkpoint's
     architecture must match it (CheckpointError names the fields that differ)."""
     state = _read_checkpoint(path)
-    cfg = config if config is not None else config_from_checkpoint(path)
-    diffs = _architecture_mismatch(state.get("config", {}), cfg)
+    return model_from_state(state, str(path), config if config is not None else config_from_checkpoint(path))
+
+
+def model_from_state(state: dict[str, Any], where: str, config: ModelConfig | None = None) -> CVAE:
+    """The CVAE (eval mode) of a checkpoint dict already read (e.g. an episode's `model.pt`
+    bytes through `torch.load`); with `config`, the architecture must match it."""
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{where} is not a hapctl CVAE checkpoint")
+    if config is None:
+        try:
+            config = from_mapping(ModelConfig, state["config"])
+        except (KeyError, ConfigError) as exc:
+            raise CheckpointError(f"{where}: invalid model config in the checkpoint: {exc}") from exc
+    diffs = _architecture_mismatch(state.get("config", {}), config)
     if diffs:
-        raise CheckpointError(f"{path}: checkpoint of another architecture: " + "; ".join(diffs))
-    model = CVAE(cfg)
-    _load_weights(model, state["model"], str(path))
+        raise CheckpointError(f"{where}: checkpoint of another architecture: " + "; ".join(diffs))
+    model = CVAE(config)
+    _load_weights(model, state["model"], where)
     model.eval()
     return model
 

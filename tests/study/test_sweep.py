@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hapctl.cli import main
@@ -147,3 +148,26 @@ def test_bad_options_are_one_line(tmp_path, capsys) -> None:
         code = main(["study", "--budget-mm", "400", "--seeds", "1", "--out", str(tmp_path / "x"), *argv])
         err = capsys.readouterr().err
         assert code == 2 and match in err and "Traceback" not in err, (argv, err)
+
+
+@pytest.mark.slow
+def test_diagnose_a_study_and_score_it_on_a_crossed_raster(local_study, cache, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("HAPCTL_CACHE", str(cache))
+    out, _ = local_study
+    assert main(["diagnose", str(out), "--json"]) == 0
+    diag = {r["arm"]: r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
+    assert set(diag) == {"random", "raster"} and all(r["seeds"] == 2 for r in diag.values())
+    assert not any(k.startswith("target_") for r in diag.values() for k in r)  # neither plans on a target
+    assert diag["raster"]["plan_along_x_share"] > 0.8 > diag["random"]["plan_along_x_share"]
+    assert all(r["latent_kl_nats"] >= 0 for r in diag.values())
+
+    assert main(["diagnose", str(out), "--test-axis", "y", "--json"]) == 0
+    crossed = {r["arm"]: r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
+    # the score on the axes the runs were scored on (xy, the default), recomputed from the
+    # stored model and tare, is the run's own figure
+    assert all(r["largest_disagreement_with_reported"] < 1e-6 for r in crossed.values())
+    fm = {(r["strategy"], r["seed"]): float(r["feature_mse"]) for r in rows(out)}
+    expected = np.median([fm[("random", s)] / fm[("raster", s)] for s in ("1", "2")])
+    assert crossed["raster"]["ratio_xy"] == pytest.approx(expected, rel=1e-6)  # runs score on xy
+    assert crossed["random"]["ratio_xy"] is None  # the default arm against itself (NaN, null in JSON)
+    assert all(r["feature_mse_y"] > 0 for r in crossed.values())

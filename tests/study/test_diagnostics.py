@@ -1,0 +1,180 @@
+"""hapctl.study.diagnostics: known answers for each figure, and a hand-made run store read back
+through `diagnose_run` and `hapctl diagnose`."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from hapctl.cli import main
+from hapctl.errors import DataError
+from hapctl.model.config import ModelConfig
+from hapctl.model.cvae import kl_to_standard_normal
+from hapctl.model.train import OnlineTrainer
+from hapctl.runs import RunStore
+from hapctl.study import diagnostics as dg
+
+EXTENT = (0.0, 0.0, 100.0, 100.0)
+
+
+def test_top_share_known_answers() -> None:
+    assert dg.top_share(np.ones((10, 10))) == pytest.approx(0.1)
+    one = np.zeros((10, 10))
+    one[3, 4] = 2.0
+    assert dg.top_share(one) == pytest.approx(1.0)
+    # a tenth of the cells nine times as dense as the rest: 0.9 / (0.9 + 0.9)
+    d = np.ones(100)
+    d[:10] = 9.0
+    assert dg.top_share(d) == pytest.approx(0.5)
+    for bad in (np.zeros(4), np.array([1.0, np.nan]), np.array([1.0, -1.0])):
+        with pytest.raises(DataError, match="top_share"):
+            dg.top_share(bad)
+
+
+def test_enrichment_known_answers() -> None:
+    mask = np.zeros((10, 10), bool)
+    mask[:2] = True  # a fifth of the cells
+    assert dg.enrichment(np.ones((10, 10)), mask) == pytest.approx(1.0)
+    assert dg.enrichment(mask.astype(float), mask) == pytest.approx(5.0)
+    assert dg.enrichment((~mask).astype(float), mask) == pytest.approx(0.0)
+    with pytest.raises(DataError, match="both feature and flat"):
+        dg.enrichment(np.ones((2, 2)), np.ones((2, 2), bool))
+
+
+def test_occupancy_overlap_and_heading() -> None:
+    t = np.linspace(0.0, 1.0, 200)
+    left = (5 + 40 * t, 50 + 0 * t)
+    right = (55 + 40 * t, 50 + 0 * t)
+    p, q = dg.occupancy(*left, EXTENT), dg.occupancy(*right, EXTENT)
+    assert p.shape == (10, 10) and p.sum() == pytest.approx(1.0)
+    assert dg.overlap(p, p) == pytest.approx(1.0)
+    assert dg.overlap(p, q) == 0.0
+    # half of one path's time where the other path spends all of its time
+    half = dg.occupancy(np.concatenate([left[0], right[0]]), np.concatenate([left[1], right[1]]), EXTENT)
+    assert dg.overlap(half, p) == pytest.approx(0.5)
+    assert dg.along_x_share(np.array([5.0, -5, 0, 0]), np.array([1.0, 1, 0, 0])) == 1.0
+    assert dg.along_x_share(np.array([0.0, 1.0, 0.0]), np.array([-3.0, 4.0, 0.0])) == 1.0 - 1.0
+    assert math.isnan(dg.along_x_share(np.zeros(3), np.zeros(3)))
+
+
+def test_feature_mask_radius() -> None:
+    fine = np.zeros((200, 200), bool)
+    fine[100, 100] = True  # one 0.5 mm cell at (50.25, 50.25) mm
+    mask = dg.feature_mask(fine, (0.0, 0.0), 0.5, EXTENT, (100, 100), radius_mm=5.0)
+    ys, xs = np.nonzero(mask)
+    centres = np.column_stack([xs + 0.5, ys + 0.5])  # 1 mm cells
+    dist = np.hypot(centres[:, 0] - 50.25, centres[:, 1] - 50.25)
+    assert dist.max() <= 5.0 + 0.5 and mask.sum() == pytest.approx(math.pi * 25, rel=0.1)
+
+
+def small_trainer(seed: int = 0) -> OnlineTrainer:
+    cfg = ModelConfig(first_width=32, depth=2, latent_dim=2, motion_condition=True,
+                      workspace_mm=EXTENT)
+    return OnlineTrainer(cfg, seed=seed)
+
+
+def samples(rng: np.random.Generator, x0: float, x1: float, n: int = 300) -> dict[str, np.ndarray]:
+    c = np.column_stack([rng.uniform(x0, x1, n), rng.uniform(0, 100, n)])
+    x = 0.5 + 0.05 * np.sin(c[:, :1] / 10.0) + 0.01 * rng.standard_normal((n, 57))
+    v = np.column_stack([np.full(n, 30.0), np.zeros(n)])
+    return {"x": x.astype(np.float32), "c": c, "v": v, "t_host_s": np.arange(n) * 0.01,
+            "flags": np.zeros(n, np.uint8), "usable": np.ones(n, bool)}
+
+
+def checkpoint(trainer: OnlineTrainer) -> bytes:
+    buf = io.BytesIO()
+    torch.save(trainer.state_dict(), buf)
+    return buf.getvalue()
+
+
+def test_latent_kl_agrees_with_the_models_loss() -> None:
+    """Two implementations: the diagnostic against the model's own KL term (eval mode, no
+    dropout, the KL is analytic so the reparameterisation draw does not enter)."""
+    tr = small_trainer()
+    s = samples(np.random.default_rng(0), 0, 100)
+    c = np.column_stack([s["c"], s["v"]]).astype(np.float32)
+    tr.add(s["x"], c)
+    tr.train_steps(50)
+    model = dg.model_from_checkpoint(checkpoint(tr), "test")
+    kl = dg.latent_kl(model, s["x"], c)
+    with torch.no_grad():
+        _, _, mu, logvar_z = model(torch.as_tensor(s["x"]), torch.as_tensor(c))
+        ref = float(kl_to_standard_normal(mu, logvar_z).mean())
+    assert kl == pytest.approx(ref, rel=1e-6) and kl >= 0.0
+
+
+def make_run(path: Path, strategy: str = "active") -> Path:
+    """Three episodes: 0 and 1 on the left half with the same plan and the same model (overlap 1,
+    retention exactly 1), 2 on the right half after training on it (overlap 0)."""
+    rng = np.random.default_rng(1)
+    fine = np.zeros((200, 200), bool)
+    fine[:, 150:] = True  # features on the right quarter
+    scene = {"features": fine, "height_mm": np.zeros((200, 200))}
+    meta = {"name": "synthetic", "cell_mm": 0.5, "origin_mm": [0.0, 0.0], "workspace_mm": list(EXTENT)}
+    cfg = {"loop": {"strategy": strategy, "feature_radius_mm": 0.0}}
+    tr = small_trainer()
+    t = np.linspace(0, 10, 101)
+    left = {"t_s": t, "x_mm": 5 + 4 * t, "y_mm": 5 + 9 * t, "vx_mm_s": np.full(101, 4.0), "vy_mm_s": np.full(101, 9.0)}
+    right = {"t_s": t, "x_mm": 55 + 4 * t, "y_mm": 5 + 9 * t, "vx_mm_s": np.full(101, 9.0), "vy_mm_s": np.full(101, 4.0)}
+    targets = [np.ones((10, 10)), np.ones((10, 10)), np.ones((10, 10))]
+    targets[2][:, 7:] = 9.0  # the three feature columns (30 % of the cells), 9 x as dense
+    with RunStore.create(path, cfg, scene, meta, strategy=strategy, seed=1, scene_name="synthetic") as store:
+        for k, (plan, lo, hi) in enumerate(((left, 0, 50), (left, 0, 50), (right, 50, 100))):
+            s = samples(rng, lo, hi)
+            if k != 1:
+                tr.add(s["x"], np.column_stack([s["c"], s["v"]]))
+                tr.train_steps(40)
+            store.save_episode(k, plan=plan, target=targets[k], entropy=targets[k], samples=s,
+                               checkpoint=checkpoint(tr), alignment={}, metrics={"episode": k},
+                               grid_extent_mm=EXTENT)
+    return path
+
+
+def test_diagnose_run_known_answers(tmp_path: Path) -> None:
+    rows = dg.diagnose_run(make_run(tmp_path / "run"))
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    assert rows[0]["target_top10_share"] == pytest.approx(0.1)
+    assert rows[0]["target_feature_enrichment"] == pytest.approx(1.0)
+    # episode 2: 30 cells at 9, 70 at 1 -> the top 10 cells hold 90 / 340
+    assert rows[2]["target_top10_share"] == pytest.approx(90 / 340)
+    # the feature cells: the three columns whose centres (75, 85, 95 mm) lie at x >= 75 mm
+    assert rows[2]["target_feature_enrichment"] == pytest.approx((270 / 340) / 0.3)
+    assert math.isnan(rows[0]["plan_overlap_with_previous"])
+    assert rows[1]["plan_overlap_with_previous"] == pytest.approx(1.0)
+    assert rows[2]["plan_overlap_with_previous"] == 0.0
+    assert rows[0]["plan_along_x_share"] == 0.0 and rows[2]["plan_along_x_share"] == 1.0
+    # episode 1 kept the model: its earlier samples fit exactly as before, and all of them lie
+    # where episode 1 came (the same half)
+    assert rows[1]["retention_visited"] == pytest.approx(1.0)
+    assert math.isnan(rows[1]["retention_unvisited"]) and rows[1]["unvisited_share"] < 0.2
+    # episode 2 went elsewhere: every earlier sample is unvisited
+    assert rows[2]["unvisited_share"] == 1.0 and math.isnan(rows[2]["retention_visited"])
+    assert rows[2]["retention_unvisited"] > 0.0
+    assert all(r["latent_kl_nats"] >= 0.0 for r in rows)
+    summary = dg.summarise(rows)
+    assert summary["plan_overlap_with_previous"] == pytest.approx(0.5)  # median of 1 and 0
+    assert summary["target_top10_share"] == pytest.approx(np.median([0.1, 90 / 340]))  # episode 0 left out
+
+
+def test_non_planned_strategies_have_no_target_figures(tmp_path: Path) -> None:
+    rows = dg.diagnose_run(make_run(tmp_path / "run", strategy="random"))
+    assert not any(k.startswith("target_") for r in rows for k in r)
+
+
+def test_cli_prints_a_table_and_json_and_refuses_a_file(tmp_path: Path, capsys) -> None:
+    run = make_run(tmp_path / "run")
+    assert main(["diagnose", str(run)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split()[:3] == ["episode", "target", "top-10"] and len(out) == 4
+    assert main(["diagnose", str(run), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]
+    assert [r["episode"] for r in rows] == [0, 1, 2]
+    assert main(["diagnose", str(run / "run.toml")]) != 0
+    err = capsys.readouterr().err
+    assert "not a directory" in err and "Traceback" not in err
