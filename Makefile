@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench constraints clean venv
+.PHONY: demo test test-slow test-all lint bench constraints clean venv
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,13 +17,16 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hapctl demo
 
-# The whole suite, lint and type checks included: what CI runs.
+# Lint, type checks and every test but the thorough cases marked slow (~5 min on 2 cores).
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -q
-
-# Everything but the cases marked slow, for quick iteration.
-test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
+
+# The thorough cases (notebooks, virtual-rig runs, studies on Ray, crash loops; ~9 min).
+# CI runs them after `make test`.
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
+
+test-all: test test-slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check hapctl sim rig opt wire tests
