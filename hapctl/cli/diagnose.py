@@ -19,7 +19,7 @@ COLUMNS = (("target_top10_share", "target top-10 %"), ("target_feature_enrichmen
 
 def diagnose(
     path: Path = typer.Argument(..., help="A run directory (hapctl sim run / rig run / demo) or a study directory (hapctl study --out)."),
-    test_axis: str = typer.Option(None, "--test-axis", help="y: instead, score each final model of a study on the feature cells of a second test raster whose lanes run along y (simulated, the same unit), beside the loop's own along-x raster, and give the default arm's paired ratios on both."),
+    test_axis: str = typer.Option(None, "--test-axis", help="y: instead, score the run's final model (or each of a study's, with the default arm's paired ratios) on the feature cells of a raster along x, one along y (simulated, the same unit) and both joined."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as JSON on the last line."),
 ) -> None:
     """Per episode of a run, or per scene and arm of a study (medians over seeds): the target's
@@ -27,7 +27,13 @@ def diagnose(
     plans, the share of time moving along x, the latent's KL in nats, and the model's MSE on
     earlier samples after an episode over before it, where the episode came and where not."""
     from hapctl.errors import DataError
-    from hapctl.study.diagnostics import by_arm, crossed_study, diagnose_run, diagnose_study
+    from hapctl.study.diagnostics import (
+        by_arm,
+        crossed_study,
+        crossed_test,
+        diagnose_run,
+        diagnose_study,
+    )
 
     if not path.is_dir():
         raise DataError(f"{path}: not a directory")
@@ -35,8 +41,11 @@ def diagnose(
     if test_axis is not None:
         if test_axis != "y":
             raise DataError(f"--test-axis must be y (the loop's own raster runs along x), got {test_axis!r}")
-        if not study:
-            raise DataError(f"--test-axis needs a study directory (with results.csv); {path} has none")
+        if not study:  # one run: its final model on both rasters
+            row = crossed_test(path, test_axis)
+            _print([row], ("reported_axes",), [(k, k) for k in ("reported", "feature_mse_x", "feature_mse_y", "feature_mse_xy")],
+                   json_out, scale={k: 1e4 for k in ("reported", "feature_mse_x", "feature_mse_y", "feature_mse_xy")})
+            return
         rows = crossed_study(path, test_axis)
         _print(rows, ("scene", "protocol", "arm"), [(k, k) for k in ("feature_mse_x", "feature_mse_y", "feature_mse_xy",
                                                                    "ratio_x", "ratio_y", "ratio_xy")],

@@ -171,3 +171,9 @@ def test_diagnose_a_study_and_score_it_on_a_crossed_raster(local_study, cache, m
     assert crossed["raster"]["ratio_xy"] == pytest.approx(expected, rel=1e-6)  # runs score on xy
     assert crossed["random"]["ratio_xy"] is None  # the default arm against itself (NaN, null in JSON)
     assert all(r["feature_mse_y"] > 0 for r in crossed.values())
+    # one run of it: its own figure is its score on both rasters joined
+    run_dir = next(p.parent for p in out.glob("runs/*/result.json"))
+    assert main(["diagnose", str(run_dir), "--test-axis", "y", "--json"]) == 0
+    one = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"][0]
+    assert one["reported_axes"] == "xy" and one["feature_mse_xy"] == pytest.approx(one["reported"], rel=1e-6)
+    assert min(one["feature_mse_x"], one["feature_mse_y"]) <= one["feature_mse_xy"] <= max(one["feature_mse_x"], one["feature_mse_y"])
