@@ -316,6 +316,11 @@ class GrblEmulator:
         """False after a power-up until homing: MPos is not where the carriage is."""
         return self._slip_mm == (0.0, 0.0)
 
+    @property
+    def rx_buffered_bytes(self) -> int:
+        """Bytes waiting in the 128-byte serial receive buffer (what `Bf:` reports as used)."""
+        return len(self._rx)
+
     def set_pins(self, pins: str) -> None:
         """Fault injection: the input pins now triggered (`Pn:` letters X Y Z limits, P probe,
         D door, H feed hold, R reset, S cycle start). A newly pressed H is a feed hold, S a cycle
