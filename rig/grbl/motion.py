@@ -164,6 +164,8 @@ class Motion(Link):
             # a report generated after the last answer
             st = None
             while self._clock() < deadline:
+                if self._silenced:
+                    return "unknown"  # a reset's banner came meanwhile: nothing more is sent, polls neither
                 with self._lock:
                     if self._last_status_line_no > after:
                         st = self._last_status
