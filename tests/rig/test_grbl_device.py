@@ -1,12 +1,19 @@
-"""The Grbl device class against fault-injecting fake controllers on real pseudo-terminals.
+"""The Grbl device class against the GRBL emulator (`sim.grbl`, tests/rig/emulated.py): in
+memory, or on a real pseudo-terminal where a port path is needed (a vanishing port, the driver
+in its own process). `FakeGrbl` (tests/rig/fakes.py) only where the emulator cannot be made to
+misbehave so: another firmware's banner, a garbage line, an ok that never comes, status reports
+that stop.
 
-Every fault test ends in: a stopped machine (the fake received jog cancel, then feed hold, and
-its planner is empty), a clear typed exception, and the records received before the fault."""
+Every fault test ends in: a stopped machine (the controller received a jog cancel and no feed
+hold, and its planner is empty), a clear typed exception, and the records received before the
+fault."""
 
 from __future__ import annotations
 
 import math
+import os
 import time
+import tty
 from collections.abc import Iterator
 
 import numpy as np
@@ -31,40 +38,76 @@ from rig.grbl import (
     tracking_stats,
 )
 from rig.transport import SerialTransport
+from sim.grbl import PROJECT_SETTINGS, EmulatorConfig
+from tests.rig.emulated import EmulatedGrbl
 from tests.rig.fakes import FakeGrbl
 from tests.rig.polling import wait_for
 
-pytestmark = pytest.mark.pty
+# The project's X-Carve ($110 = 7200 mm/min, $120 = 500 mm/s^2, homing and soft limits on,
+# Bf: in the reports) with a quick homing cycle (seek at 100 mm/s, locate at 10 mm/s).
+SETTINGS = {**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0}
+START = (10.0, 10.0)
 
 
+def emulator(*, travel: tuple[float, float] = (200.0, 200.0), settings: dict | None = None,
+             start: tuple[float, float] = START, **kw) -> EmulatedGrbl:
+    """The emulated X-Carve homed towards -X -Y (machine zero at the lower-left switches, the
+    work frame the machine frame) with `travel` mm of soft-limit box; the carriage at `start`."""
+    pty = kw.pop("pty", False)
+    cfg = EmulatorConfig(workspace_mm=(0.0, 0.0, *travel), start_mm=start,
+                         settings={**SETTINGS, **(settings or {})}, **kw)
+    return EmulatedGrbl(cfg, pty=pty)
 
-def connect(fake: FakeGrbl, *, home: bool = True, **cfg) -> Grbl:
-    """Connect and home (a port open resets GRBL's position: the driver moves only after $H)."""
-    g = Grbl(SerialTransport(fake.port), GrblConfig(**cfg), port_name=fake.port)
+
+def connect(emu: EmulatedGrbl, *, home: bool = True, at: tuple[float, float] | None = START,
+            **cfg) -> Grbl:
+    """Connect; then home (the port open reset GRBL's position: the driver moves only after $H)
+    and go to `at`."""
+    transport = SerialTransport(emu.port) if emu.endpoint is not None else emu
+    g = Grbl(transport, GrblConfig(**cfg), port_name=emu.port)
     g.connect()
     if home:
         g.home()
+        if at is not None:
+            g.move_to(*at, 6000)
+            g.wait(5)
     return g
 
 
 @pytest.fixture
-def rig() -> Iterator[tuple[FakeGrbl, Grbl]]:
-    fake = FakeGrbl()
-    g = connect(fake)
-    yield fake, g
+def rig() -> Iterator[tuple[EmulatedGrbl, Grbl]]:
+    """The driver on the emulator, homed, at START, with the set-up's records drained."""
+    emu = emulator()
+    g = connect(emu)
+    g.drain_commands()
+    g.drain_status()
+    yield emu, g
     g.close()
-    fake.close()
+    emu.stop()
 
 
-def path(duration_s: float = 1.5, start=(10.0, 10.0), n: int = 151) -> tuple[np.ndarray, ...]:
+def path(duration_s: float = 1.5, start=START, n: int = 151) -> tuple[np.ndarray, ...]:
     t = np.linspace(0.0, duration_s, n)
     s = 0.5 - 0.5 * np.cos(np.pi * t / duration_s)  # starts and ends at rest
     return t, start[0] + 40.0 * s, start[1] + 25.0 * s
 
 
-def assert_stopped(fake: FakeGrbl) -> None:
+def assert_stopped(emu: EmulatedGrbl) -> None:
+    assert wait_for(lambda: b"\x85" in emu.realtime_bytes()), f"no jog cancel: {emu.realtime_bytes()!r}"
+    assert wait_for(emu.at_rest), f"machine still moving: {emu.do(lambda e: e.status_report())}"
+    assert b"!" not in emu.realtime_bytes(), "a feed hold leaves GRBL suspended"
+
+
+def assert_fake_stopped(fake: FakeGrbl) -> None:
     assert wait_for(fake.saw_cancel_without_hold), f"no jog cancel, or a hold: {fake.realtime_bytes()!r}"
     assert wait_for(fake.stopped), f"machine still moving: {fake.state}, {len(fake.blocks)} blocks"
+
+
+def connect_fake(fake: FakeGrbl, **cfg) -> Grbl:
+    g = Grbl(SerialTransport(fake.port), GrblConfig(**cfg), port_name=fake.port)
+    g.connect()
+    g.home()
+    return g
 
 
 def raise_from_busy(g: Grbl, timeout: float = 5.0) -> BaseException:
@@ -76,6 +119,11 @@ def raise_from_busy(g: Grbl, timeout: float = 5.0) -> BaseException:
             return exc
         time.sleep(0.01)
     raise AssertionError("no fault raised")
+
+
+def carriage(emu: EmulatedGrbl) -> tuple[float, float]:
+    """Where the emulated carriage physically is (scene = work frame)."""
+    return emu.do(lambda e: e.position_mm)
 
 
 # --- pure helpers -------------------------------------------------------------------------
@@ -132,89 +180,111 @@ def test_config_is_validated_by_name() -> None:
 
 
 def test_connect_reads_settings_limits_and_passes_the_gantry_checker(rig) -> None:
-    _, g = rig
+    emu, g = rig
     assert g.limits.vmax_mm_s == (120.0, 120.0)  # $110 = 7200 mm/min
     assert g.limits.amax_mm_s2 == (500.0, 500.0)
     # the token inside 200 mm of travel, 0.05 mm off the soft-limit edge (float32 in GRBL)
     assert g.limits.workspace_mm == (0.05, 0.05, 145.0, 145.0)
     assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
-    assert g.position_mm() == (10.0, 10.0)
+    assert g.position_mm() == (10.0, 10.0) and carriage(emu) == pytest.approx((10.0, 10.0), abs=1e-6)
     assert g.build_options is not None and "Z" in g.build_options.codes
     assert g.settings is not None and g.settings.soft_limits
     devices.check_gantry(g)
     assert not g.busy()
 
 
+@pytest.mark.pty
 def test_unknown_firmware_is_refused() -> None:
-    fake = FakeGrbl(banner=b"\r\nGrbl 0.9j ['$' for help]\r\n")
+    fake = FakeGrbl(banner=b"\r\nGrbl 0.9j ['$' for help]\r\n")  # FakeGrbl: another firmware's banner
     try:
         with pytest.raises(GrblFirmwareError, match=r"0\.9j"):
-            connect(fake)
+            connect_fake(fake)
     finally:
         fake.close()
 
 
+@pytest.mark.pty
 def test_a_silent_port_times_out_clearly() -> None:
-    fake = FakeGrbl(silent=True)
+    master, slave = os.openpty()  # a port with nothing behind it (a wrong device, a dead board)
+    tty.setraw(slave)
+    port = os.ttyname(slave)
     try:
+        g = Grbl(SerialTransport(port), GrblConfig(banner_timeout_s=0.3), port_name=port)
         with pytest.raises(GrblTimeout, match="no GRBL banner"):
-            connect(fake, banner_timeout_s=0.3)
+            g.connect()
     finally:
-        fake.close()
+        os.close(slave)
+        os.close(master)
 
 
 def test_work_offsets_and_negative_machine_space() -> None:
-    """A real X-Carve: machine space [-travel, 0] after homing, G54 zero at the token corner."""
-    for wpos in (False, True):
-        fake = FakeGrbl(force_origin=False, wco=(-190.0, -195.0, 0.0), start=(20.0, 30.0), report_wpos=wpos)
-        g = connect(fake)
+    """A real X-Carve: machine space [-travel, 0] (no HOMING_FORCE_SET_ORIGIN), homed to the
+    -X -Y switches at -200, G54 zero at the token corner; MPos and WPos reports alike."""
+    for mask in (3, 2):  # MPos + Bf:, WPos + Bf:
+        emu = EmulatedGrbl(EmulatorConfig(workspace_mm=(-200.0, -200.0, 0.0, 0.0), machine_origin="scene",
+                                          start_mm=(-170.0, -165.0), settings={**SETTINGS, 10: mask}))
         try:
+            # the offset stored as a user sets it (GRBL keeps it in EEPROM), then a power cycle;
+            # until then the token lies outside the travel: a workspace in machine coordinates
+            g = connect(emu, home=False, workspace_mm=(-190.0, -190.0, -10.0, -10.0))
+            g.unlock()
+            g.command("G10L2P1X-190Y-195")
+            g.close()
+            emu.do(lambda e: e.power_on())
+            g = connect(emu, at=None)
+            assert g.build_options is not None and "Z" not in g.build_options.codes
             assert g.envelope_mm == (-10.0, -5.0, 190.0, 195.0)
-            assert g.position_mm() == pytest.approx((20.0, 30.0))
+            assert g.position_mm() == pytest.approx((-10.0, -5.0), abs=1e-3)  # the switches
             g.move_to(40.0, 50.0, 6000)
             g.wait(5)
             assert g.position_mm() == pytest.approx((40.0, 50.0), abs=1e-3)
-            assert fake.pos[:2] == pytest.approx([-150.0, -145.0], abs=1e-3)
-        finally:
+            assert emu.do(lambda e: e.machine_position_mm) == pytest.approx((-150.0, -145.0), abs=1e-3)
             g.close()
-            fake.close()
+        finally:
+            emu.stop()
 
 
 def test_soft_limit_box_inferred_when_the_build_options_do_not_say() -> None:
-    """Force-origin firmware that does not report `Z` in [OPT:]: the position decides."""
-    fake = FakeGrbl(force_origin=True, opt="V", start=(50.0, 60.0))
-    g = connect(fake)
+    """Force-origin firmware that does not report `Z` in [OPT:] (the emulator's box [0, 200]
+    with MPos = scene): the position decides. The board keeps its position over the port open."""
+    emu = EmulatedGrbl(EmulatorConfig(workspace_mm=(0.0, 0.0, 200.0, 200.0), machine_origin="scene",
+                                      start_mm=(50.0, 60.0), homed_at_start=True, settings=SETTINGS),
+                       dtr_reset=False)
+    g = connect(emu, home=False, reset_on_connect="soft")
     try:
+        assert g.build_options is not None and "Z" not in g.build_options.codes
         assert g.envelope_mm == (0.0, 0.0, 200.0, 200.0)
         assert "inferred" in g.envelope_source
         assert g.limits.workspace_mm == (0.05, 0.05, 145.0, 145.0)
     finally:
         g.close()
-        fake.close()
+        emu.stop()
 
 
 def test_workspace_outside_travel_is_refused() -> None:
-    fake = FakeGrbl(travel=(100.0, 100.0))
+    emu = emulator(travel=(100.0, 100.0))
     try:
         with pytest.raises(GrblConfigError, match="outside the machine's travel"):
-            connect(fake, workspace_mm=(0.0, 0.0, 145.0, 145.0))
+            connect(emu, workspace_mm=(0.0, 0.0, 145.0, 145.0))
     finally:
-        fake.close()
+        emu.stop()
 
 
 # --- motion -------------------------------------------------------------------------------
 
 
 def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
-    fake, g = rig
+    emu, g = rig
+    n0 = len(emu.jog_lines())
+    emu.do(lambda e: setattr(emu, "max_queued_blocks", 0))
     t, x, y = path(1.5)
     g.follow(t, x, y)
     g.wait(10)
     cfg = g.config
-    jogs = fake.jog_lines()
+    jogs = emu.jog_lines()[n0:]
     assert len(jogs) == pytest.approx(1.5 / cfg.segment_s, abs=1)
-    assert fake.overflow == 0 and fake.max_rx_used <= cfg.rx_buffer_bytes - 1
-    assert fake.max_planner <= cfg.max_queued_blocks
+    assert emu.do(lambda e: e.rx_lost_bytes) == 0 and emu.max_rx_bytes <= cfg.rx_buffer_bytes - 1
+    assert 2 <= emu.max_queued_blocks <= cfg.max_queued_blocks  # the firmware's planner
     cmds = g.drain_commands()
     status = g.drain_status()
     assert len(cmds) == len(jogs)
@@ -227,12 +297,21 @@ def test_follow_streams_short_jogs_with_a_shallow_queue(rig) -> None:
     assert len(status) >= 1.5 * cfg.poll_hz * 0.7
     stats = g.tracking()
     assert stats is not None and stats.n_reports >= 1.5 * cfg.poll_hz * 0.7
-    assert stats.rms_at_lag_mm < 0.5  # the fake follows jogs exactly; lag from the lookahead
+    assert 0.0 < stats.lag_s < cfg.lookahead_s + 0.1  # behind the plan by about the lookahead
+    assert stats.rms_at_lag_mm < 0.5
     assert g.position_mm() == pytest.approx((x[-1], y[-1]), abs=0.01)
+    assert carriage(emu) == pytest.approx((x[-1], y[-1]), abs=0.01)
+
+
+def nothing_sent_since(emu: EmulatedGrbl, g: Grbl, jogs: list[str]) -> bool:
+    """An empty line's ok: every byte written before it has reached the controller; no jog."""
+    assert g.query("") == []
+    return emu.jog_lines() == jogs
 
 
 def test_targets_outside_the_workspace_are_refused_before_sending(rig) -> None:
-    fake, g = rig
+    emu, g = rig
+    jogs = emu.jog_lines()
     with pytest.raises(WorkspaceError, match="outside the workspace"):
         g.move_to(150.0, 10.0)
     t, x, y = path(1.0)
@@ -240,8 +319,7 @@ def test_targets_outside_the_workspace_are_refused_before_sending(rig) -> None:
     x[60] = 146.0
     with pytest.raises(WorkspaceError, match="path point 60"):
         g.follow(t, x, y)
-    time.sleep(0.1)
-    assert fake.jog_lines() == []
+    assert nothing_sent_since(emu, g, jogs)
 
 
 @pytest.mark.parametrize("mutate,match", [
@@ -253,23 +331,25 @@ def test_targets_outside_the_workspace_are_refused_before_sending(rig) -> None:
     (lambda t, x, y: (t, x[:-1], y), "one length"),
 ])
 def test_bad_paths_are_refused_before_sending(rig, mutate, match) -> None:
-    fake, g = rig
+    emu, g = rig
+    jogs = emu.jog_lines()
     with pytest.raises(PathError, match=match):
         g.follow(*mutate(*path(1.0)))
-    time.sleep(0.05)
-    assert fake.jog_lines() == []
+    assert nothing_sent_since(emu, g, jogs)
 
 
 def test_move_to_and_stop(rig) -> None:
-    fake, g = rig
+    emu, g = rig
     g.move_to(100.0, 100.0, 3000)
     assert g.busy()
-    time.sleep(0.3)
+    assert wait_for(lambda: g.position_mm()[0] > 15.0)
     g.stop()
-    assert wait_for(fake.stopped)
+    assert wait_for(emu.at_rest)
     assert wait_for(lambda: not g.busy())
     x, y = g.position_mm()
-    assert 10.0 < x < 30.0 and x == pytest.approx(y, abs=0.01)
+    assert 15.0 < x < 30.0 and x == pytest.approx(y, abs=0.01)
+    assert carriage(emu) == pytest.approx((x, y), abs=1e-3)  # the driver's last report is the machine
+    assert b"\x85" in emu.realtime_bytes() and b"!" not in emu.realtime_bytes()
     assert g.fault is None
     cmd = g.drain_commands()[0]
     assert cmd.x_mm == 100.0 and cmd.feed_mm_min == 3000.0
@@ -281,26 +361,27 @@ def test_move_to_and_stop(rig) -> None:
 
 
 def test_stop_during_follow(rig) -> None:
-    fake, g = rig
+    emu, g = rig
     t, x, y = path(2.0)
     g.follow(t, x, y)
-    time.sleep(0.5)
+    assert wait_for(lambda: g.position_mm()[0] > 20.0)
     g.stop()
-    assert wait_for(fake.stopped, 1.0)
+    assert wait_for(emu.at_rest, 1.0)
     assert wait_for(lambda: not g.busy(), 1.0) and g.fault is None
-    n = len(fake.jog_lines())
-    time.sleep(0.3)
-    assert len(fake.jog_lines()) == n  # nothing more was sent
+    assert carriage(emu)[0] < x[-1] - 5.0  # stopped mid-path
+    n = len(emu.jog_lines())
+    time.sleep(0.3)  # a window in which nothing may be sent
+    assert len(emu.jog_lines()) == n
 
 
 def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
-    fake = FakeGrbl(alarm_at_start=True)
-    g = connect(fake, home=False)
+    emu = emulator()  # $22=1: GRBL powers up in Alarm after the port open (the homing lock)
+    g = connect(emu, home=False)
     try:
         assert g.alarm_on_connect and g.state == "Alarm"
         with pytest.raises(GrblAlarm, match=r"\$H"):
             g.move_to(20.0, 20.0)
-        assert fake.jog_lines() == []
+        assert emu.jog_lines() == []
         g.unlock()
         assert wait_for(lambda: g.state == "Idle")
         # unlocked, but with homing enabled the position after the reset means nothing
@@ -308,34 +389,34 @@ def test_alarm_at_connect_refuses_motion_until_unlocked() -> None:
             g.move_to(20.0, 20.0)
         with pytest.raises(GrblConfigError, match=r"\$22=1"):
             g.confirm_position()
-        assert fake.jog_lines() == []
+        assert emu.jog_lines() == []
         g.home()
+        assert g.position_mm() == (0.0, 0.0) and carriage(emu) == pytest.approx((0.0, 0.0), abs=1e-6)
         g.move_to(20.0, 20.0, 6000)
         g.wait(5)
         assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
-        fake.home_to_origin = True
-        g.home()
+        g.home()  # homing again goes back to the switches
         assert wait_for(lambda: g.position_mm() == (0.0, 0.0))
     finally:
         g.close()
-        fake.close()
+        emu.stop()
 
 
 def test_check_mode_and_settings_one_at_a_time(rig) -> None:
-    fake, g = rig
+    emu, g = rig
     g.check_mode(True)
     assert g.state == "Check"
-    g.query("$J=G21G90X50.000Y50.000F1000.0")  # parsed, not run
-    assert fake.pos[:2] == [10.0, 10.0]
+    g.query("G1X50.000Y50.000F1000.0")  # parsed, not run (GRBL refuses $J= in check mode)
+    assert carriage(emu) == pytest.approx(START, abs=1e-6)
     g.check_mode(False)
     assert wait_for(lambda: g.state == "Idle")
     g.set_setting(110, 6000)
     assert g.limits.vmax_mm_s[0] == pytest.approx(100.0)
-    assert ("$110=6000" in [line for _, line in fake.received])
+    assert "$110=6000" in emu.lines() and emu.do(lambda e: e.settings[110]) == 6000.0
     with pytest.raises(ValueError, match=r"\$999"):
         g.set_setting(999, 1)
     with pytest.raises(GrblError) as ei:
-        g.command("$Q")
+        g.command("$GG")
     assert ei.value.code == 3 and "not recognized" in ei.value.meaning
     assert g.fault is None  # a refused command when idle does not latch a fault
 
@@ -345,33 +426,35 @@ def test_check_mode_and_settings_one_at_a_time(rig) -> None:
 
 def test_soft_limit_refusal_by_the_controller() -> None:
     """Our workspace wrongly larger than the machine's travel: GRBL answers error:15."""
-    fake = FakeGrbl(travel=(40.0, 200.0))
-    g = connect(fake, envelope_mm=(0.0, 0.0, 200.0, 200.0))
+    emu = emulator(travel=(40.0, 200.0))
+    g = connect(emu, envelope_mm=(0.0, 0.0, 200.0, 200.0))
     try:
         g.follow(*path(1.5))
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblError) and exc.code == 15
         assert "exceeds machine travel" in exc.meaning and "$J=" in exc.line
-        assert_stopped(fake)
+        assert_stopped(emu)
+        assert carriage(emu)[0] <= 40.0 + 1e-6
         assert g.drain_commands() and g.drain_status()
         with pytest.raises(GrblError):
             g.move_to(20, 20)  # latched until cleared
     finally:
         g.close()
-        fake.close()
+        emu.stop()
 
 
 def test_alarm_during_a_jog() -> None:
-    fake = FakeGrbl()
-    fake.alarm_on_jog = 12
-    g = connect(fake)
+    emu = emulator()
+    g = connect(emu)
     try:
+        n0 = len(emu.jog_lines())
+        emu.alarm_after_jogs(n0 + 12)
         g.follow(*path(1.5))
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblAlarm) and exc.code == 1 and "Hard limit" in exc.meaning
-        assert_stopped(fake)
+        assert wait_for(emu.at_rest) and b"!" not in emu.realtime_bytes()
         cmds, status = g.drain_commands(), g.drain_status()
-        assert len(cmds) >= 12 and len(status) >= 4
+        assert len(cmds) >= n0 + 12 and len(status) >= 4
         assert all(s.t_host_s <= time.monotonic() for s in status)
         with pytest.raises(GrblAlarm):
             g.wait(1)
@@ -385,85 +468,97 @@ def test_alarm_during_a_jog() -> None:
         assert g.position_mm() == pytest.approx((30.0, 30.0), abs=1e-3)
     finally:
         g.close()
-        fake.close()
+        emu.stop()
 
 
+@pytest.mark.pty
 def test_disconnect_mid_stream() -> None:
-    fake = FakeGrbl()
-    fake.disconnect_on_jog = 8
-    g = connect(fake)
+    emu = emulator(pty=True)
+    g = connect(emu)
     try:
+        n0 = len(emu.jog_lines())
         g.follow(*path(2.0))
+        assert wait_for(lambda: len(emu.jog_lines()) >= n0 + 8)
+        at_fault = carriage(emu)
+        emu.disconnect()
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblDisconnected) and isinstance(exc, ConnectionError)
         assert "link lost" in str(exc)
         # the machine stops on its own within the shallow queue: GRBL plans to rest at its end
         cfg = g.config
-        assert fake.queued_at_fault_mm <= cfg.max_queued_blocks * 120.0 * cfg.segment_s
+        assert wait_for(emu.at_rest)
+        x, y = carriage(emu)
+        assert 0.0 < math.hypot(x - at_fault[0], y - at_fault[1]) <= cfg.max_queued_blocks * 120.0 * cfg.segment_s
         assert len(g.drain_commands()) >= 7 and g.drain_status()
         with pytest.raises(GrblDisconnected):
             g.move_to(20, 20)
         g.stop()  # does not hang on a dead port
     finally:
         g.close()
-        fake.close()
+        emu.stop()
 
 
+@pytest.mark.pty
 def test_garbage_on_the_line() -> None:
-    fake = FakeGrbl()
+    fake = FakeGrbl()  # FakeGrbl: a garbage line after an ok (the emulator always speaks GRBL)
     fake.garbage_on_jog = 5
-    g = connect(fake)
+    g = connect_fake(fake)
     try:
         g.follow(*path(1.5))
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblProtocolError) and "garbage" in str(exc)
-        assert_stopped(fake)
+        assert_fake_stopped(fake)
         assert len(g.drain_commands()) >= 5 and g.drain_status()
     finally:
         g.close()
         fake.close()
 
 
+@pytest.mark.pty
 def test_a_missing_ok() -> None:
+    # FakeGrbl: an ok that never comes (the emulator answers every line; a lost ok is recovered)
     fake = FakeGrbl()
     fake.drop_ok_on_jog = 5
-    g = connect(fake, reply_timeout_s=0.4)
+    g = connect_fake(fake, reply_timeout_s=0.4)
     try:
         g.follow(*path(2.0))
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblTimeout) and "no reply to '$J=" in str(exc)
-        assert_stopped(fake)
+        assert_fake_stopped(fake)
         assert len(g.drain_commands()) >= 5
     finally:
         g.close()
         fake.close()
 
 
-def test_an_unexpected_controller_reset() -> None:
-    fake = FakeGrbl()
-    fake.reset_on_jog = 5
-    g = connect(fake)
-    try:
-        g.follow(*path(1.5))
-        exc = raise_from_busy(g)
-        assert isinstance(exc, GrblProtocolError) and "reset unexpectedly" in str(exc)
-        assert wait_for(fake.stopped)
-        assert g.drain_commands()
-    finally:
-        g.close()
-        fake.close()
+def test_a_reset_from_elsewhere_mid_stream(rig) -> None:
+    """Another program's soft reset while the machine moves: GRBL aborts with ALARM:3 (a brown-
+    out's banner alone: tests/rig/test_grbl_on_emulator.py)."""
+    emu, g = rig
+    g.follow(*path(1.5))
+    assert wait_for(lambda: len(emu.jog_lines()) >= 6)
+    emu.do(lambda e: e.receive(b"\x18"))
+    exc = raise_from_busy(g)
+    assert isinstance(exc, GrblAlarm) and exc.code == 3 and "Reset while in motion" in exc.meaning
+    assert wait_for(emu.at_rest) and emu.do(lambda e: e.state) == "Alarm"
+    assert g.wait_stopped(1.0) and not g.position_known  # re-home: steps may have been lost
+    n = len(emu.jog_lines())
+    time.sleep(0.3)  # a window in which nothing more may be sent
+    assert len(emu.jog_lines()) == n
+    assert g.drain_commands()
 
 
+@pytest.mark.pty
 def test_status_reports_stop_coming() -> None:
-    fake = FakeGrbl()
-    g = connect(fake, status_timeout_s=0.3)
+    fake = FakeGrbl()  # FakeGrbl: status reports that stop while the rest talks (a hung firmware)
+    g = connect_fake(fake, status_timeout_s=0.3)
     try:
         g.follow(*path(2.0))
-        time.sleep(0.3)
+        assert wait_for(lambda: fake.n_jogs >= 3)
         fake.freeze_status = True
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblTimeout) and "no status report" in str(exc)
-        assert_stopped(fake)
+        assert_fake_stopped(fake)
         assert g.drain_status()
     finally:
         g.close()
@@ -471,36 +566,36 @@ def test_status_reports_stop_coming() -> None:
 
 
 def test_host_watchdog() -> None:
-    fake = FakeGrbl()
-    g = connect(fake, host_watchdog_s=0.3)
+    emu = emulator()
+    g = connect(emu, host_watchdog_s=0.3)
     try:
         g.follow(*path(3.0))
-        time.sleep(0.7)  # the host loop "hangs": no calls into the driver
+        time.sleep(0.7)  # the host loop "hangs": no calls into the driver (what is tested)
         assert g.fault is not None
         exc = raise_from_busy(g)
         assert isinstance(exc, GrblWatchdog) and "host loop silent" in str(exc)
-        assert_stopped(fake)
+        assert_stopped(emu)
+        assert carriage(emu)[0] < path(3.0)[1][-1] - 5.0
         assert g.drain_commands()
     finally:
         g.close()
-        fake.close()
+        emu.stop()
 
 
 def test_context_manager_stops_on_exception() -> None:
-    fake = FakeGrbl()
-    g = connect(fake)
+    emu = emulator()
+    g = connect(emu)
     try:
         with pytest.raises(KeyError), g:
             g.follow(*path(3.0))
-            time.sleep(0.3)
+            assert wait_for(lambda: g.position_mm()[0] > 12.0)
             raise KeyError("the host loop failed")
-        assert b"\x85" in fake.realtime_bytes()
-        assert wait_for(fake.stopped, 1.0)
-        n = len(fake.jog_lines())
-        time.sleep(0.2)
-        assert len(fake.jog_lines()) == n
+        assert_stopped(emu)
+        n = len(emu.jog_lines())
+        time.sleep(0.2)  # a window in which nothing more may be sent
+        assert len(emu.jog_lines()) == n
     finally:
-        fake.close()
+        emu.stop()
 
 
 def grbl_junction_speed(u1: np.ndarray, u2: np.ndarray, accel: float, deviation: float) -> float:
@@ -558,15 +653,16 @@ def test_pace_keeper_speeds_up_as_the_delay_grows_and_holds_a_constant_delay() -
     assert f == 1.15  # clipped (and the search window keeps the estimate near the last one)
 
 
+@pytest.mark.pty
 def test_the_driver_in_its_own_process_forwards_calls_errors_faults_and_logs(caplog) -> None:
     import logging
 
     from rig.grbl.process import GrblProcess
 
-    fake = FakeGrbl(alarm_at_start=True)
+    emu = emulator(pty=True)  # $22=1: in Alarm after the child's port open (the homing lock)
     try:
         with caplog.at_level(logging.INFO, logger="rig.grbl.device"):
-            g = GrblProcess.open(fake.port, GrblConfig())
+            g = GrblProcess.open(emu.port, GrblConfig())
             try:
                 assert g.state == "Alarm" and not g.position_known
                 assert g.limits.vmax_mm_s == (120.0, 120.0)
@@ -578,12 +674,13 @@ def test_the_driver_in_its_own_process_forwards_calls_errors_faults_and_logs(cap
                 g.wait(5)
                 assert g.position_mm() == pytest.approx((20.0, 20.0), abs=1e-3)
                 assert g.drain_status() and g.fault is None
-                fake.alarm_on_jog = fake.n_jogs + 1
-                g.move_to(30.0, 30.0, 6000)
+                g.move_to(80.0, 80.0, 3000)
+                assert wait_for(lambda: emu.do(lambda e: e.state) == "Jog")
+                emu.do(lambda e: e.trigger_alarm(1))
                 assert wait_for(lambda: g.fault is not None)
                 assert isinstance(g.fault, GrblAlarm) and g.fault.code == 1  # a fault as a value
             finally:
                 g.close()
         assert "ALARM:1" in caplog.text  # the child's log lines reach the parent's logging
     finally:
-        fake.close()
+        emu.stop()
