@@ -195,8 +195,8 @@ def run_follow(
     cfg = config or GrblConfig()
     say = progress or (lambda _msg: None)
     with Grbl.open(port, cfg) as g:
-        ready_position(g, home=home, unlock=unlock, say=say)
-        # refuse a bad path before the first move (the same check follow() makes, start aside)
+        # refuse a bad path before the first move, homing included (the same check follow()
+        # makes, start aside; the limits come from $$ at connect)
         x0, y0, x1, y1 = g.limits.workspace_mm
         out = (x_mm < x0) | (x_mm > x1) | (y_mm < y0) | (y_mm > y1)
         if out.any():
@@ -206,6 +206,7 @@ def run_follow(
             raise WorkspaceError(
                 f"trajectory point {i} ({x_mm[i]:.2f}, {y_mm[i]:.2f}) mm is outside the workspace "
                 f"x {x0:g}..{x1:g}, y {y0:g}..{y1:g} mm; nothing was moved")
+        ready_position(g, home=home, unlock=unlock, say=say)
         say(f"moving to the start ({x_mm[0]:.2f}, {y_mm[0]:.2f}) mm")
         g.move_to(float(x_mm[0]), float(y_mm[0]), safe_feed_mm_min)
         g.wait(300)

@@ -1,4 +1,6 @@
-"""`hapctl rig check | follow | calibrate` end to end against the fake devices on real ptys."""
+"""`hapctl rig check | follow | calibrate` end to end on real ptys: the GRBL emulator
+(tests/rig/emulated.py; every port open resets it, as the DTR pulse resets the board), the
+fake BioTac bridge and camera server of tests/rig/fakes.py."""
 
 from __future__ import annotations
 
@@ -8,9 +10,22 @@ import numpy as np
 import pytest
 
 from hapctl.cli import main
-from tests.rig.fakes import FakeBridge, FakeCameraServer, FakeGrbl
+from sim.grbl import PROJECT_SETTINGS
+from tests.rig.emulated import EmulatedGrbl
+from tests.rig.fakes import FakeBridge, FakeCameraServer
+from tests.rig.polling import wait_for
 
 pytestmark = pytest.mark.pty
+
+
+def gantry(start: tuple[float, float] = (72.5, 72.5)) -> EmulatedGrbl:
+    """The project's X-Carve on a pty (145 mm of travel, homing and soft limits on, 120 mm/s)
+    with a quick homing cycle; the carriage at `start`."""
+    return EmulatedGrbl(pty=True, start_mm=start, settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0})
+
+
+def carriage(emu: EmulatedGrbl) -> tuple[float, float]:
+    return emu.do(lambda e: e.position_mm)
 
 
 def last_json(out: str) -> dict:
@@ -35,8 +50,8 @@ def traj(tmp_path):
 
 
 def test_check_all_three_devices(capsys) -> None:
-    fg, fb = FakeGrbl(), FakeBridge()
-    srv = FakeCameraServer(lambda: fg.work_pos)
+    fg, fb = gantry(), FakeBridge()
+    srv = FakeCameraServer(lambda: carriage(fg))
     try:
         code = main(["rig", "check", "--gantry", fg.port, "--biotac", fb.port, "--camera", srv.url,
                      "--seconds", "0.8", "--json"])
@@ -46,6 +61,7 @@ def test_check_all_three_devices(capsys) -> None:
         assert s["ok"] and set(s["devices"]) == {"gantry", "biotac", "camera"}
         g = s["devices"]["gantry"]
         assert g["firmware"] == "1.1h" and g["max_rate_mm_min"] == [7200.0, 7200.0] and g["soft_limits"]
+        assert any("homing lock" in w for w in g["warnings"])  # in Alarm after the port open's reset
         b = s["devices"]["biotac"]
         assert abs(b["rate_hz"] - 100) < 12 and b["crc_errors"] == 0 and len(b["rest_median_counts"]) == 19
         c = s["devices"]["camera"]
@@ -54,7 +70,7 @@ def test_check_all_three_devices(capsys) -> None:
     finally:
         srv.close()
         fb.close()
-        fg.close()
+        fg.stop()
 
 
 def test_check_reports_a_missing_and_an_unhealthy_device(capsys) -> None:
@@ -75,7 +91,7 @@ def test_check_reports_a_missing_and_an_unhealthy_device(capsys) -> None:
 
 
 def test_follow_end_to_end(traj, tmp_path, capsys) -> None:
-    fg = FakeGrbl(start=(20.0, 20.0))
+    fg = gantry(start=(20.0, 20.0))
     rec = tmp_path / "rec.csv"
     try:
         code = main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(traj), "--record", str(rec),
@@ -84,19 +100,23 @@ def test_follow_end_to_end(traj, tmp_path, capsys) -> None:
         assert code == 0, out
         s = last_json(out)
         assert 40 <= s["segments"] <= 2.0 / 0.015 + 1 and s["status_reports"] >= 15  # 15..50 ms each; 10 Hz
-        assert s["tracking"]["rms_at_lag_mm"] < 0.5
+        # the emulator accelerates as GRBL does (measured 0.15-0.63 mm at a load of 5-7 on 2
+        # cores; the virtual rig's bound, tests/rig/test_virtual_rig.py)
+        assert s["tracking"]["rms_at_lag_mm"] < 1.0 and s["tracking"]["lag_s"] < 0.3
         assert s["final_position_mm"] == pytest.approx([100.0, 50.0], abs=0.01)
-        # the move to the start came first, at the safe feed
+        assert carriage(fg) == pytest.approx((100.0, 50.0), abs=0.01)
+        # homed first, then the move to the start, at the safe feed
+        assert fg.lines().index("$H") < fg.lines().index(fg.jog_lines()[0])
         first = fg.jog_lines()[0]
         assert first.endswith("F6000.0") and "X60.000Y50.000" in first
         lines = rec.read_text().splitlines()
         assert lines[0].startswith("kind,t_host_s") and len(lines) > 60
     finally:
-        fg.close()
+        fg.stop()
 
 
 def test_follow_refuses_bad_input_without_moving(traj, tmp_path, capsys) -> None:
-    fg = FakeGrbl(start=(20.0, 20.0))
+    fg = gantry(start=(20.0, 20.0))
     try:
         far = tmp_path / "far.csv"
         t = np.linspace(0, 1, 11)
@@ -113,27 +133,30 @@ def test_follow_refuses_bad_input_without_moving(traj, tmp_path, capsys) -> None
         assert "not found" in capsys.readouterr().err
         assert main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(traj), "--workspace", "1,2"]) == 2
         assert "--workspace" in capsys.readouterr().err
+        assert fg.jog_lines() == [] and carriage(fg) == pytest.approx((20.0, 20.0), abs=1e-6)
     finally:
-        fg.close()
+        fg.stop()
 
 
 def test_follow_fault_stops_and_exits_1(traj, capsys) -> None:
-    fg = FakeGrbl(start=(60.0, 50.0))
-    fg.alarm_on_jog = 10
+    fg = gantry(start=(60.0, 50.0))
+    fg.alarm_after_jogs(10)  # a hard limit switch mid-path
     try:
         code = main(["rig", "follow", "--gantry", fg.port, "--home", "--traj", str(traj)])
         err = capsys.readouterr().err
         assert code == 1 and "error: GrblAlarm: GRBL ALARM:1: Hard limit" in err
-        assert fg.saw_cancel_without_hold() and fg.stopped()
+        assert wait_for(fg.at_rest) and fg.do(lambda e: e.state) == "Alarm"
+        assert b"!" not in fg.realtime_bytes()  # never a feed hold
+        assert len(fg.jog_lines()) < 30  # the stream stopped (the path has about 60 segments)
     finally:
-        fg.close()
+        fg.stop()
 
 
 def test_calibrate_end_to_end(tmp_path, capsys) -> None:
     from rig.calibration import Calibration
 
-    fg = FakeGrbl(start=(72.5, 72.5))
-    srv = FakeCameraServer(lambda: fg.work_pos, offset_mm=(5.0, 5.0))
+    fg = gantry()
+    srv = FakeCameraServer(lambda: carriage(fg), offset_mm=(5.0, 5.0))
     out = tmp_path / "cal.toml"
     try:
         code = main(["rig", "calibrate", "--gantry", fg.port, "--home", "--camera", srv.url, "--out", str(out),
@@ -154,4 +177,4 @@ def test_calibrate_end_to_end(tmp_path, capsys) -> None:
         assert main(["rig", "calibrate", "--gantry", fg.port, "--home", "--camera", srv.url, "--grid", "1x9"]) == 2
     finally:
         srv.close()
-        fg.close()
+        fg.stop()
