@@ -108,17 +108,17 @@ def test_carriage_tag_is_the_one_that_moves() -> None:
         cal_cap.carriage_tag()
 
 
-@pytest.mark.pty
-def test_grid_calibration_on_a_fake_gantry_and_camera() -> None:
+def test_grid_calibration_on_the_emulated_gantry_and_a_fake_camera() -> None:
     from rig.apriltag import TagDetector
     from rig.camera import Camera
     from rig.grbl import Grbl, GrblConfig
-    from rig.transport import SerialTransport
-    from tests.rig.fakes import FakeCameraServer, FakeGrbl
+    from sim.grbl import PROJECT_SETTINGS
+    from tests.rig.emulated import EmulatedGrbl
+    from tests.rig.fakes import FakeCameraServer
 
-    fake = FakeGrbl(start=(72.5, 72.5))
-    srv = FakeCameraServer(lambda: fake.work_pos, offset_mm=(8.0, -6.0))
-    g = Grbl(SerialTransport(fake.port), GrblConfig(), port_name=fake.port)
+    emu = EmulatedGrbl(start_mm=(72.5, 72.5), settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0})
+    srv = FakeCameraServer(lambda: emu.do(lambda e: e.position_mm), offset_mm=(8.0, -6.0))
+    g = Grbl(emu, GrblConfig(), port_name="emulator")
     g.connect()
     g.home()  # the port open reset GRBL's position
     cam = Camera(srv.url)
@@ -137,4 +137,4 @@ def test_grid_calibration_on_a_fake_gantry_and_camera() -> None:
         cam.close()
         g.close()
         srv.close()
-        fake.close()
+        emu.stop()
