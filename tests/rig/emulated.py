@@ -27,7 +27,7 @@ from sim.grbl import PROJECT_SETTINGS, EmulatorConfig, GrblEmulator
 from sim.serve import PtyEndpoint
 
 # GRBL's real-time bytes but the status poll `?`: feed hold, resume, reset, 0x80.. (jog cancel, overrides)
-REALTIME_BYTES = bytes(b"!~\x18") + bytes(range(0x80, 0x100))
+REALTIME_BYTES = b"!~\x18" + bytes(range(0x80, 0x100))
 _REALTIME_AND_POLL = REALTIME_BYTES + b"?"
 _NOT_REALTIME = bytes(b for b in range(256) if b not in REALTIME_BYTES)
 
