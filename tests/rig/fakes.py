@@ -1,16 +1,16 @@
 """Fault-injecting fake devices on REAL pseudo-terminals (and a TCP socket for the camera).
 
-`FakeGrbl` stays for what the firmware-true emulator (`sim.grbl`, tests/rig/emulated.py, `hapctl
-sim serve`) cannot be made to do: faults below the protocol (another firmware's banner, a
-silent port, garbage lines, a port that vanishes mid-stream, reports that stop, a reset from
-nowhere, a machine built the other way round) on a real pty. Where timing or state matter, the
-driver's tests run on the emulator (tests/rig/test_grbl_on_emulator.py,
-tests/core/test_conformance.py, tests/rig/test_virtual_rig.py).
+`FakeGrbl` stays for what the firmware-true emulator (`sim.grbl`; tests/rig/emulated.py, in
+memory or on a pty; `hapctl sim serve`) cannot be made to do, faults that break the protocol
+itself: another firmware's banner, a garbage line, an ok that never comes, status reports that
+stop while the rest talks. Everything else the driver's tests run on the emulator
+(tests/rig/test_grbl_device.py, test_grbl_on_emulator.py, tests/core/test_conformance.py,
+tests/rig/test_virtual_rig.py).
 
 Each fake is a thread on the master end of an `os.openpty()` pair playing the device; the
 driver under test opens the slave path with pyserial exactly as it would open /dev/ttyACM0.
 The fakes log what they received (real-time bytes with times, lines) so that fault tests can
-assert the machine was stopped (jog cancel, then feed hold) and nothing overflowed.
+assert the machine was stopped (jog cancel, and no feed hold).
 """
 
 from __future__ import annotations
@@ -30,68 +30,38 @@ import numpy as np
 from rig import biotac
 
 BANNER = b"\r\nGrbl 1.1h ['$' for help]\r\n"
+TRAVEL_MM = (200.0, 200.0)
 
-
-def _settings(travel: tuple[float, float], rate: float, acc: float, soft: int, homing_dir: int) -> dict[int, str]:
-    return {
-        0: "10", 1: "25", 2: "0", 3: "0", 4: "0", 5: "0", 6: "0", 10: "1", 11: "0.010",
-        12: "0.002", 13: "0", 20: str(soft), 21: "0", 22: "1", 23: str(homing_dir), 24: "25.000",
-        25: "500.000", 26: "250", 27: "1.000", 30: "1000", 31: "0", 32: "0", 100: "40.000",
-        101: "40.000", 102: "188.976", 110: f"{rate:.3f}", 111: f"{rate:.3f}", 112: "500.000",
-        120: f"{acc:.3f}", 121: f"{acc:.3f}", 122: "50.000", 130: f"{travel[0]:.3f}",
-        131: f"{travel[1]:.3f}", 132: "100.000",
-    }
+SETTINGS = {
+    0: "10", 1: "25", 2: "0", 3: "0", 4: "0", 5: "0", 6: "0", 10: "3", 11: "0.010",
+    12: "0.002", 13: "0", 20: "1", 21: "0", 22: "1", 23: "3", 24: "25.000",
+    25: "500.000", 26: "250", 27: "1.000", 30: "1000", 31: "0", 32: "0", 100: "40.000",
+    101: "40.000", 102: "188.976", 110: "7200.000", 111: "7200.000", 112: "500.000",
+    120: "500.000", 121: "500.000", 122: "50.000", 130: f"{TRAVEL_MM[0]:.3f}",
+    131: f"{TRAVEL_MM[1]:.3f}", 132: "100.000",
+}
 
 
 class FakeGrbl:
-    """A GRBL 1.1 look-alike: line protocol, character-counted 128-byte receive buffer,
-    15-block planner, constant-feed motion (no acceleration), soft limits, real-time bytes,
-    and faults on request (set the attributes before or during a test)."""
+    """A GRBL 1.1 look-alike that breaks the protocol on request: line protocol, character-
+    counted 128-byte receive buffer, 15-block planner, constant-feed motion (no acceleration),
+    soft limits over [0, 200] mm (homing towards -X -Y, `Z` in [OPT:]), real-time bytes; `$H`
+    leaves it where it is (10, 10). Faults: `banner` (another firmware), and set before or
+    during a test `garbage_on_jog`, `drop_ok_on_jog` (the n-th jog), `freeze_status`."""
 
-    def __init__(
-        self,
-        *,
-        travel: tuple[float, float] = (200.0, 200.0),
-        wco: tuple[float, float, float] = (0.0, 0.0, 0.0),
-        force_origin: bool = True,
-        start: tuple[float, float] = (10.0, 10.0),
-        rate_mm_min: float = 7200.0,
-        acc_mm_s2: float = 500.0,
-        soft_limits: bool = True,
-        version: str = "1.1h",
-        report_wpos: bool = False,
-        report_bf: bool = True,
-        alarm_at_start: bool = False,
-        silent: bool = False,
-        banner: bytes = BANNER,
-        opt: str | None = None,
-    ) -> None:
+    def __init__(self, *, banner: bytes = BANNER) -> None:
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)
         tty.setraw(self.master)
         self.port = os.ttyname(self.slave)
-        self.travel = travel
-        self.wco = wco
-        self.force_origin = force_origin
-        homing_dir = 3 if force_origin else 0
-        self.settings = _settings(travel, rate_mm_min, acc_mm_s2, int(soft_limits), homing_dir)
-        self.version = version
-        self.report_wpos = report_wpos
-        self.report_bf = report_bf
-        self.silent = silent  # answers nothing at all (wrong device on the port)
+        self.settings = dict(SETTINGS)
         self.rx_size = 128
-        self.pos = [start[0] + wco[0], start[1] + wco[1], 0.0]  # machine coordinates
-        self.blocks: list[tuple[float, float, float]] = []  # machine x, y, feed mm/min
-        self.state = "Alarm" if alarm_at_start else "Idle"
-        self.substate: int | None = None
-        self.check = False
+        self.pos = [10.0, 10.0, 0.0]  # machine = work coordinates
+        self.blocks: list[tuple[float, float, float]] = []  # x, y, feed mm/min
+        self.state = "Idle"
         self.rx = bytearray()
-        self.lines_in: list[str] = []  # complete lines waiting to be executed
         self.received: list[tuple[float, str]] = []
         self.realtime: list[tuple[float, bytes]] = []
-        self.overflow = 0
-        self.max_rx_used = 0
-        self.max_planner = 0
         self.n_jogs = 0
         self.n_status = 0
         self.first_report = True
@@ -100,33 +70,17 @@ class FakeGrbl:
         # faults
         self.drop_ok_on_jog: int | None = None
         self.garbage_on_jog: int | None = None
-        self.alarm_on_jog: int | None = None
-        self.disconnect_on_jog: int | None = None
-        self.error_on_jog: tuple[int, int] | None = None
-        self.reset_on_jog: int | None = None
         self.freeze_status = False
-        self.home_to_origin = False  # $H leaves the fake where it is (its switches are there)
-        self.fault_pos: tuple[float, float] | None = None
-        self.queued_at_fault_mm = math.nan
-        self.disconnected = False
         self._out = bytearray()
         self._lock = threading.Lock()
         self._stop = False
         self._t = time.monotonic()
+        self.banner = banner
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
-        self.banner = banner
-        self.opt = opt if opt is not None else ("VZ" if force_origin else "V")
-        if not silent:
-            self._send(banner)
-            if alarm_at_start:
-                self._send(b"[MSG:'$H'|'$X' to unlock]\r\n")
+        self._send(banner)
 
     # -- helpers for tests --------------------------------------------------------------
-    @property
-    def work_pos(self) -> tuple[float, float]:
-        return self.pos[0] - self.wco[0], self.pos[1] - self.wco[1]
-
     def stopped(self) -> bool:
         with self._lock:
             return not self.blocks and self.state in ("Idle", "Hold", "Alarm")
@@ -139,34 +93,12 @@ class FakeGrbl:
         rt = self.realtime_bytes().replace(b"?", b"")
         return b"\x85" in rt and b"!" not in rt
 
-    def jog_lines(self) -> list[str]:
-        return [line for _, line in self.received if line.startswith("$J=")]
-
     def close(self) -> None:
         self._stop = True
         self._thread.join(timeout=2.0)
         for fd in (self.master, self.slave):
             try:
                 os.close(fd)
-            except OSError:
-                pass
-
-    def queued_mm(self) -> float:
-        """Path length still in the planner (what the machine would still run)."""
-        x, y = self.pos[0], self.pos[1]
-        total = 0.0
-        for tx, ty, _ in self.blocks:
-            total += math.hypot(tx - x, ty - y)
-            x, y = tx, ty
-        return total
-
-    def disconnect(self) -> None:
-        """Pull the cable: the master end closes, the host's reads fail with EIO."""
-        with self._lock:
-            self.disconnected = True
-            self.fault_pos = self.work_pos
-            try:
-                os.close(self.master)
             except OSError:
                 pass
 
@@ -177,9 +109,6 @@ class FakeGrbl:
 
     def _run(self) -> None:
         while not self._stop:
-            if self.disconnected:
-                time.sleep(0.005)
-                continue
             try:
                 r, _, _ = select.select([self.master], [], [], 0.002)
             except (OSError, ValueError):
@@ -196,73 +125,49 @@ class FakeGrbl:
                 self._step(now)
                 self._execute_lines(now)
                 out, self._out = bytes(self._out), bytearray()
-            if out and not self.disconnected and not self.silent:
+            if out:
                 try:
                     os.write(self.master, out)
                 except OSError:
                     pass
 
     def _byte(self, b: bytes, now: float) -> None:
-        if self.silent:
-            return
         if b in (b"?", b"!", b"~", b"\x18", b"\x85"):
             self.realtime.append((now, b))
             with self._lock:
                 if b == b"?":
-                    if not self.freeze_status and self.state != "Home" and not (
-                        self.state == "Alarm" and self.substate == -1
-                    ):
+                    if not self.freeze_status and self.state != "Home":
                         self._out.extend(self._status().encode() + b"\r\n")
-                elif b == b"\x85":
+                elif b in (b"\x85", b"!"):
                     if self.state == "Jog":
                         self.blocks.clear()
                         self.state = "Idle"
-                elif b == b"!":
-                    if self.state == "Jog":
-                        self.blocks.clear()
-                        self.state = "Idle"
-                    elif self.state == "Idle":
-                        self.state, self.substate = "Hold", 0
+                    elif b == b"!" and self.state == "Idle":
+                        self.state = "Hold"
                 elif b == b"~":
                     if self.state == "Hold":
-                        self.state, self.substate = "Idle", None
+                        self.state = "Idle"
                 elif b == b"\x18":
                     if self.state == "Jog":
                         self._out.extend(b"ALARM:3\r\n")
                         self.state = "Alarm"
                     elif self.state != "Alarm":
                         self.state = "Idle"
-                    self.substate = None if self.state != "Alarm" else self.substate
-                    if self.substate == -1:
-                        self.substate = None
                     self.blocks.clear()
                     self.rx.clear()
-                    self.lines_in.clear()
-                    self.check = False
                     self.first_report = True
                     self._out.extend(self.banner)
             return
-        self.rx.extend(b)
-        if len(self.rx) > self.rx_size - 1:
-            self.overflow += 1
-            del self.rx[-1]
-            return
-        self.max_rx_used = max(self.max_rx_used, len(self.rx))
+        if len(self.rx) < self.rx_size - 1:
+            self.rx.extend(b)
 
     def _status(self) -> str:
         self.n_status += 1
-        head = self.state if self.substate is None or self.substate < 0 else f"{self.state}:{self.substate}"
-        if self.report_wpos:
-            p = self.work_pos
-            pos = f"WPos:{p[0]:.3f},{p[1]:.3f},0.000"
-        else:
-            pos = f"MPos:{self.pos[0]:.3f},{self.pos[1]:.3f},{self.pos[2]:.3f}"
-        fields = [head, pos]
-        if self.report_bf:
-            fields.append(f"Bf:{15 - len(self.blocks)},{self.rx_size - 1 - len(self.rx)}")
-        fields.append(f"FS:{self.feed_now:.0f},0")
+        head = "Hold:0" if self.state == "Hold" else self.state
+        fields = [head, f"MPos:{self.pos[0]:.3f},{self.pos[1]:.3f},{self.pos[2]:.3f}",
+                  f"Bf:{15 - len(self.blocks)},{self.rx_size - 1 - len(self.rx)}", f"FS:{self.feed_now:.0f},0"]
         if self.first_report or self.n_status % 10 == 0:
-            fields.append("WCO:{:.3f},{:.3f},{:.3f}".format(*self.wco))
+            fields.append("WCO:0.000,0.000,0.000")
             self.first_report = False
         return "<" + "|".join(fields) + ">"
 
@@ -272,8 +177,6 @@ class FakeGrbl:
         if self.state == "Home":
             if now >= self.homing_until:
                 self.state = "Idle"
-                if self.home_to_origin:
-                    self.pos = [0.0 if self.force_origin else -1.0, 0.0 if self.force_origin else -1.0, 0.0]
                 self._out.extend(b"ok\r\n")
             return
         if self.state != "Jog":
@@ -297,58 +200,31 @@ class FakeGrbl:
         if not self.blocks:
             self.state = "Idle"
 
-    def _envelope(self) -> tuple[float, float, float, float]:
-        tx, ty = self.travel
-        if self.force_origin:
-            return 0.0, 0.0, tx, ty
-        return -tx, -ty, 0.0, 0.0
-
     def _execute_lines(self, now: float) -> None:
-        while True:
-            if self.state == "Home":
-                return
+        while self.state != "Home":
             i = self.rx.find(b"\n")
             if i < 0:
                 return
             line = bytes(self.rx[:i]).decode("ascii", "replace").strip().upper()
-            is_jog = line.startswith("$J=")
-            if is_jog and len(self.blocks) >= 15:
+            if line.startswith("$J=") and len(self.blocks) >= 15:
                 return  # planner full: the line waits in the receive buffer
             del self.rx[: i + 1]
             self.received.append((now, line))
             reply = self._line(line, now)
             if reply is not None:
                 self._out.extend(reply.encode() + b"\r\n")
-            self.max_planner = max(self.max_planner, len(self.blocks))
-            if self.disconnected:
-                return
 
     def _line(self, line: str, now: float) -> str | None:
         if line == "":
             return "ok"
         if line == "$$":
-            body = "".join(f"${k}={v}\r\n" for k, v in self.settings.items())
-            return body + "ok"
+            return "".join(f"${k}={v}\r\n" for k, v in self.settings.items()) + "ok"
         if line == "$I":
-            return f"[VER:{self.version}.20190825:]\r\n[OPT:{self.opt},15,128]\r\nok"
-        if line == "$G":
-            return "[GC:G0 G54 G17 G21 G90 G94 M5 M9 T0 F0 S0]\r\nok"
-        if line == "$X":
-            if self.state == "Alarm":
-                self.state, self.substate = "Idle", None
-            return "[MSG:Caution: Unlocked]\r\nok"
+            return "[VER:1.1h.20190825:]\r\n[OPT:VZ,15,128]\r\nok"
         if line == "$H":
             self.state = "Home"
             self.homing_until = now + 0.2
             return None  # ok when homing completes
-        if line == "$C":
-            self.check = not self.check
-            if self.check:
-                self.state = "Check"
-                return "[MSG:Enabled]\r\nok"
-            self.state = "Idle"
-            self.first_report = True
-            return "[MSG:Disabled]\r\nok\r\n" + BANNER.decode().strip()
         m = re.fullmatch(r"\$(\d+)=(.*)", line)
         if m:
             if self.state not in ("Idle", "Alarm"):
@@ -356,65 +232,29 @@ class FakeGrbl:
             self.settings[int(m.group(1))] = m.group(2)
             return "ok"
         if line.startswith("$J="):
-            return self._jog(line[3:], now)
-        if line.startswith("$"):
-            return "error:3"
-        if line.startswith("G4"):
-            return "ok"
-        return "error:20"
+            return self._jog(line[3:])
+        return "error:3" if line.startswith("$") else "error:20"
 
-    def _jog(self, body: str, now: float) -> str | None:
+    def _jog(self, body: str) -> str | None:
         self.n_jogs += 1
-        n = self.n_jogs
-        if self.disconnect_on_jog == n:
-            self.fault_pos = self.work_pos
-            self.queued_at_fault_mm = self.queued_mm()
-            self.disconnected = True
-            try:
-                os.close(self.master)
-            except OSError:
-                pass
-            return None
-        if self.alarm_on_jog == n:
-            self.fault_pos = self.work_pos
-            self.blocks.clear()
-            self.state, self.substate = "Alarm", -1  # hard limit: no status until reset
-            return "ALARM:1\r\n[MSG:Reset to continue]"
-        if self.error_on_jog is not None and self.error_on_jog[0] == n:
-            self.fault_pos = self.work_pos
-            return f"error:{self.error_on_jog[1]}"
-        if self.state not in ("Idle", "Jog", "Check"):
+        if self.state not in ("Idle", "Jog"):
             return "error:8"
         words = dict(re.findall(r"([A-Z])([-+]?[0-9.]+)", body))
-        gs = re.findall(r"G(\d+)", body)
         if "F" not in words:
             return "error:22"
-        incremental = "91" in gs
-        machine = "53" in gs
+        incremental = "91" in re.findall(r"G(\d+)", body)
         tx, ty = self.pos[0], self.pos[1]
         if "X" in words:
-            v = float(words["X"])
-            tx = tx + v if incremental else v + (0 if machine else self.wco[0])
+            tx = tx + float(words["X"]) if incremental else float(words["X"])
         if "Y" in words:
-            v = float(words["Y"])
-            ty = ty + v if incremental else v + (0 if machine else self.wco[1])
-        x0, y0, x1, y1 = self._envelope()
-        if self.settings[20] == "1" and not (x0 <= tx <= x1 and y0 <= ty <= y1):
-            self.fault_pos = self.work_pos
+            ty = ty + float(words["Y"]) if incremental else float(words["Y"])
+        if not (0.0 <= tx <= TRAVEL_MM[0] and 0.0 <= ty <= TRAVEL_MM[1]):
             return "error:15"
-        if self.state != "Check":
-            self.blocks.append((tx, ty, float(words["F"])))
-            self.state = "Jog"
-        if self.garbage_on_jog == n:
-            self.fault_pos = self.work_pos
+        self.blocks.append((tx, ty, float(words["F"])))
+        self.state = "Jog"
+        if self.garbage_on_jog == self.n_jogs:
             return "ok\r\n\x07\x13%$garbage#\x7f"
-        if self.reset_on_jog == n:
-            self.fault_pos = self.work_pos
-            self.blocks.clear()
-            self.state = "Idle"
-            return "ok" + BANNER.decode()
-        if self.drop_ok_on_jog == n:
-            self.fault_pos = self.work_pos
+        if self.drop_ok_on_jog == self.n_jogs:
             return None
         return "ok"
 
