@@ -1,4 +1,5 @@
-"""BioTac bridge: the frame codec (plain data), the reader on a real pty, tare and health."""
+"""BioTac bridge: the frame codec (plain data), the reader on a real pty, electrode health. (The
+loop's tare, `hapctl.loop.tare`, is tested in tests/loop/test_tare.py.)"""
 
 from __future__ import annotations
 
@@ -299,7 +300,7 @@ def test_a_silent_bridge_times_out() -> None:
         fake.close()
 
 
-# --- tare and health ----------------------------------------------------------------------
+# --- electrode health ---------------------------------------------------------------------
 
 
 def rest_capture(rng, n=300, base=None):
