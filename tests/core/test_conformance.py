@@ -9,15 +9,8 @@ simulator's, and rig's tag tracker on frames the simulated camera rendered."""
 
 from __future__ import annotations
 
-import json
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,30 +24,6 @@ from sim.scenes import load_scene
 from sim.world import World, WorldConfig
 from tests.rig.emulated import EmulatedGrbl
 from wire.bridge import encode_frame
-
-ROOT = Path(__file__).resolve().parents[2]
-HAPCTL = Path(sys.executable).parent / "hapctl"
-
-
-@pytest.fixture(scope="module")
-def serve() -> Iterator[dict]:
-    proc = subprocess.Popen(
-        [str(HAPCTL), "sim", "serve", "--scene", "leaf", "--seed", "5", "--no-homing-lock"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if not line:
-            pytest.fail(f"hapctl sim serve printed nothing: {(proc.stderr.read() if proc.stderr else '')[-2000:]}")
-        yield json.loads(line)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def sim_rig(**world_kw) -> SimRig:
@@ -94,7 +63,7 @@ def test_grbl_driver_on_the_emulator_in_memory() -> None:
         devices.check_gantry(g)
     finally:
         g.close()
-        emu.close()
+        emu.stop()
 
 
 @pytest.mark.slow

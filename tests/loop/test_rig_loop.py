@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -18,7 +17,6 @@ import pytest
 
 from hapctl.cli import main
 
-ROOT = Path(__file__).resolve().parents[2]
 HAPCTL = Path(sys.executable).parent / "hapctl"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 WORKSPACE = (7.5, 7.5, 137.5, 137.5)  # the leaf scene's reachable workspace (the virtual travel)
@@ -67,24 +65,8 @@ stream_watchdog_s = 1.5
 
 
 @pytest.fixture(scope="module")
-def serve():
-    proc = subprocess.Popen([str(HAPCTL), "sim", "serve", "--scene", "leaf", "--seed", "5"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-                            env=ENV)
-    try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if not line:
-            pytest.fail(f"hapctl sim serve printed nothing: {(proc.stderr.read() if proc.stderr else '')[-2000:]}")
-        ends = json.loads(line)
-        assert {"gantry", "biotac", "camera", "control"} <= set(ends)
-        yield ends
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+def serve_args() -> tuple[str, ...]:
+    return ("--scene", "leaf", "--seed", "5")  # with the homing lock: every port open needs $H
 
 
 @pytest.fixture(scope="module")

@@ -6,11 +6,7 @@ The drivers run unmodified; the virtual rig runs in real time in its own process
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -20,35 +16,12 @@ import pytest
 
 from hapctl.cli import main
 
-ROOT = Path(__file__).resolve().parents[2]
-HAPCTL = Path(sys.executable).parent / "hapctl"
-
 pytestmark = [pytest.mark.slow, pytest.mark.pty]
 
 
 @pytest.fixture(scope="module")
-def serve():
-    proc = subprocess.Popen(
-        [str(HAPCTL), "sim", "serve", "--scene", "leaf", "--seed", "3", "--no-homing-lock"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if not line:
-            err = proc.stderr.read() if proc.stderr else ""
-            pytest.fail(f"hapctl sim serve printed nothing: {err[-2000:]}")
-        ends = json.loads(line)
-        assert {"gantry", "biotac", "camera"} <= set(ends)
-        yield ends
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            code = proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            code = proc.wait()
-        assert code == 0, f"sim serve exited {code}"
+def serve_args() -> tuple[str, ...]:
+    return ("--scene", "leaf", "--seed", "3", "--no-homing-lock")
 
 
 def last_json(out: str) -> dict:
