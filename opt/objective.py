@@ -146,6 +146,9 @@ class Objective:
     def gradient(self, z: np.ndarray) -> np.ndarray:
         """df/dz, same layout as z."""
         c = self._forward(np.asarray(z, float).ravel())
+        cached = c.get("grad")
+        if cached is not None:
+            return cached  # type: ignore[return-value]
         assert self.params is not None
         prm = self.params
         px: np.ndarray = c["px"]  # type: ignore[assignment]
@@ -173,4 +176,6 @@ class Objective:
             gx += np.sum((dC.T @ Cyw) * (-np.sin(c["ax"])) * kpi, axis=0)  # type: ignore[call-overload]
             gy += np.sum(((dC @ Cx) * w[None, :]) * (-np.sin(c["ay"])) * kpi, axis=0)  # type: ignore[call-overload]
         self.n_grad += 1
-        return np.concatenate([gx, gy])
+        g = np.concatenate([gx, gy])
+        c["grad"] = g
+        return g

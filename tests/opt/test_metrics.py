@@ -211,3 +211,22 @@ def test_agrees_with_the_yardstick(shared_dir, tmp_path, rng: np.random.Generato
         for key in ("erg_K10", "erg_K20", "kl_sigma5", "path_mm", "max_axis_speed", "max_axis_acc"):
             assert ours[key] == pytest.approx(ref[key], rel=1e-6), (name, key)
         assert ours["out_of_bounds"] == ref["out_of_bounds"]
+
+
+def test_objective_caches_the_last_gradient_and_not_a_stale_one(rng: np.random.Generator) -> None:
+    """IPOPT asks for the gradient twice at most points: the second is the cached array, and a
+    new point or new parameters compute it afresh."""
+    n, K, M_pts = 12, 6, 40
+    w = rng.random(M_pts)
+    obj = Objective(n, K, 0.05, 0.05, w)
+    target = blob_target(n=n, extent=(0, 0, 1, 1), centre=(0.4, 0.5), sd=0.2)
+    P, phi_k = target.mass(), M.target_coefficients(target, K)
+    obj.params = ObjectiveParams(P, phi_k, np.zeros((n, n)), np.zeros((K, K)), 0.0)
+    z1, z2 = rng.random(2 * M_pts), rng.random(2 * M_pts)
+    g1 = obj.gradient(z1).copy()
+    assert obj.gradient(z1.copy()) is obj.gradient(z1) and obj.n_grad == 1
+    g2 = obj.gradient(z2)
+    assert obj.n_grad == 2 and not np.allclose(g1, g2)
+    np.testing.assert_array_equal(obj.gradient(z1), g1)
+    obj.params = ObjectiveParams(P.T.copy(), phi_k, np.zeros((n, n)), np.zeros((K, K)), 0.0)
+    assert not np.allclose(obj.gradient(z1), g1)
