@@ -62,10 +62,12 @@ class PlannerConfig:
     init_lanes: lanes of the initial lawnmower guess; 0 chooses from the reachable path length.
     init: the initial guess of a cold solve: "lawnmower" (speed-modulated lanes over the
         workspace), "tour" (a tour through points drawn from the target's mass, one per
-        interval, so time follows mass and thin shapes are followed), or "auto" (whichever of
-        the two has the lower objective; one evaluation each).
-    starts: cold solves from the best `starts` guesses (lawnmower, tour, then lawnmowers of
-        other lane counts), each with the full iteration budget; the lowest objective wins.
+        interval, so time follows mass and thin shapes are followed), or "auto" (chosen from the
+        target's shape, `covers_workspace`: the lawnmower when the target has mass on nearly
+        every cell of the workspace, the tour otherwise).
+    starts: cold solves from the best `starts` guesses (the chosen one, the other, then
+        lawnmowers of other lane counts), each with the full iteration budget; the lowest
+        objective wins.
     replan_s: receding horizon in the loop: run only the first replan_s seconds of every plan,
         then replan from where it ended with the history (0: run whole plans).
     """
@@ -79,7 +81,7 @@ class PlannerConfig:
     fourier_terms: int = 20
     fourier_weight: float = 25.0
     points_per_interval: int = 4
-    max_iter: int = 70
+    max_iter: int = 150
     obj_change_tol: float = 1e-5
     acceptable_iter: int = 8
     lbfgs_memory: int = 6
@@ -87,7 +89,7 @@ class PlannerConfig:
     end_at_rest: bool = False
     init_lanes: int = 0
     init: Literal["lawnmower", "tour", "auto"] = "auto"
-    starts: int = 2
+    starts: int = 1
     replan_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -541,16 +543,14 @@ class Planner:
         """The cold starts of a solve, best first (config `init`, `starts`)."""
         cfg = self.config
         mower = self.initial_guess(P, start, v0)
-        if cfg.init == "lawnmower" and cfg.starts == 1:
+        if cfg.starts == 1 and (cfg.init == "lawnmower" or (cfg.init == "auto" and covers_workspace(P))):
             return [mower]
         nf = 2 * cfg.kl_grid
         F = _resample(target, self.limits.workspace_mm, nf, nf)
         tour = self.tour_guess(F / F.sum(), start, v0)
         cands = [mower, tour]
-        if cfg.init == "tour":
+        if cfg.init == "tour" or (cfg.init == "auto" and not covers_workspace(P)):
             cands = [tour, mower]
-        elif cfg.init == "auto":
-            cands.sort(key=self._value)
         if cfg.starts > 2:
             base = cfg.init_lanes or self._lanes()
             for n in (max(2, round(base * 0.7)), round(base * 1.4)):
@@ -672,6 +672,19 @@ class Planner:
                 hi = c
         tt = np.concatenate([[0.0], np.cumsum(seg / np.minimum(vmax_n, c / dens))])
         return self._guess_from_path(path, tt, v0)
+
+
+AUTO_FLOOR = 0.2  # a cell "has mass" at >= this fraction of the mean cell mass
+AUTO_COVER = 0.95  # the lawnmower is the guess when at least this share of the cells has mass
+
+
+def covers_workspace(P: np.ndarray) -> bool:
+    """The rule of `init = "auto"`: True (start from the lawnmower) when the target has mass
+    (at least AUTO_FLOOR of the mean) on at least AUTO_COVER of the cells of its grid P, i.e.
+    everywhere the lawnmower goes; False (start from the tour) when parts of the workspace are
+    (almost) empty: thin shapes, spots, a map that covers only part of the workspace."""
+    P = np.asarray(P, float)
+    return bool(np.mean(P >= AUTO_FLOOR * P.mean()) >= AUTO_COVER)
 
 
 class _Recorder:

@@ -94,19 +94,50 @@ def test_tour_guess_of_a_line_follows_the_line(small_planner: Planner) -> None:
     assert along.min() < 15.0 and along.max() > np.hypot(100.0, 80.0) - 15.0
 
 
-def test_auto_init_puts_the_lower_objective_first(small_planner: Planner) -> None:
+def test_auto_rule_chooses_the_guess_from_the_target_shape(test_data) -> None:
+    """`covers_workspace`: mass on (nearly) every cell -> lawnmower; thin shapes, spots, a hot
+    spot over a 5 % floor, a map over part of the workspace -> tour."""
+    from opt.planner import covers_workspace
+
+    n = 25
+    assert covers_workspace(np.ones((n, n)))
+    floor = np.full((n, n), 0.05)
+    floor[10:15, 10:15] = 20.0  # a hot spot that holds most of the mass on a floor
+    assert not covers_workspace(floor)
+    floor[10:15, 10:15] = 1.0  # a floor of 5 % of a spot that holds 4 % of the mass is mass
+    assert covers_workspace(floor)
+    half = np.ones((n, n))
+    half[:, 18:] = 0.0  # a map that covers 72 % of the workspace
+    assert not covers_workspace(half)
+    assert not covers_workspace(pf.ring(72.5, 72.5, 40.0, 40.0, 2.0))
+    p = Planner(Limits(), PlannerConfig())
+    targets, _, _ = pf.load_family()
+    chosen = {k: covers_workspace(p.target_params(TargetGrid(v))[0]) for k, v in targets.items()}
+    assert not any(chosen.values()), [k for k, v in chosen.items() if v]  # the tour on all 26
+    for name in ("blobs", "ring", "edges"):  # the yardstick's broad targets: the lawnmower
+        assert covers_workspace(p.target_params(TargetGrid(np.load(test_data / "bench" / f"target_{name}.npy")))[0])
+
+
+def test_auto_init_puts_the_chosen_guess_first() -> None:
     import dataclasses
 
-    p = Planner(Limits(), dataclasses.replace(SMALL, init="auto", starts=2, max_iter=200))
-    target = TargetGrid(pf.ring(72.5, 72.5, 40.0, 40.0, 2.0))
-    P, phi_k = p.target_params(target)
     from opt.objective import ObjectiveParams
 
-    p.objective.params = ObjectiveParams(P, phi_k, np.zeros_like(P), np.zeros_like(phi_k), 0.0)
-    g = p.initial_guesses(target, P, (0.5, 0.5), (0.0, 0.0))
-    assert len(g) == 2
-    assert p._value(g[0]) <= p._value(g[1])
-    res = p.solve(target, (72.5, 72.5))
+    for values, first in ((pf.ring(72.5, 72.5, 40.0, 40.0, 2.0), "tour"), (np.ones((50, 50)), "lawnmower")):
+        target = TargetGrid(values)
+        guesses = {}
+        for init, starts in (("auto", 1), ("auto", 2), ("tour", 1), ("lawnmower", 1)):
+            p = Planner(Limits(), dataclasses.replace(SMALL, init=init, starts=starts))
+            P, phi_k = p.target_params(target)
+            p.objective.params = ObjectiveParams(P, phi_k, np.zeros_like(P), np.zeros_like(phi_k), 0.0)
+            guesses[init, starts] = p.initial_guesses(target, P, (0.5, 0.5), (0.0, 0.0))
+        assert len(guesses["auto", 1]) == 1 and len(guesses["auto", 2]) == 2
+        other = "lawnmower" if first == "tour" else "tour"
+        np.testing.assert_array_equal(guesses["auto", 1][0], guesses[first, 1][0])
+        np.testing.assert_array_equal(guesses["auto", 2][0], guesses[first, 1][0])
+        np.testing.assert_array_equal(guesses["auto", 2][1], guesses[other, 1][0])
+    p = Planner(Limits(), dataclasses.replace(SMALL, init="auto", starts=2, max_iter=200))
+    res = p.solve(TargetGrid(pf.ring(72.5, 72.5, 40.0, 40.0, 2.0)), (72.5, 72.5))
     assert res.converged or "feasible" in res.status
 
 
