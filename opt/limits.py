@@ -57,7 +57,8 @@ class Limits:
         """Raise InfeasibleError when a start velocity exceeds the speed limit."""
         if not (math.isfinite(vx) and math.isfinite(vy)):
             raise InfeasibleError(f"start velocity: must be finite, got ({vx!r}, {vy!r})")
-        if max(abs(vx), abs(vy)) > self.vmax_mm_s * (1 + 1e-9):
+        # 1e-6: a plan's end velocity may sit at vmax to the solver's bound tolerance
+        if max(abs(vx), abs(vy)) > self.vmax_mm_s * (1 + 1e-6):
             raise InfeasibleError(
                 f"start velocity ({vx:g}, {vy:g}) mm/s exceeds vmax {self.vmax_mm_s:g} mm/s"
             )

@@ -446,15 +446,63 @@ class Planner:
 
     # ------------------------------------------------------------------ internals
     def _check_can_stop(self, x: float, y: float, vx: float, vy: float) -> None:
+        """Raise InfeasibleError when no plan of this planner can start from the state: the
+        gantry cannot come to rest with every output sample inside the workspace.
+
+        The continuous test (v^2 / 2a within the room ahead) is sufficient; when it fails the
+        discrete model decides (`_can_stop_sampled`), because that is what a plan's braking
+        tail guarantees: its positions are bounded at the output samples, so a plan may end
+        in a state whose continuous stopping distance exceeds the room by what the tail's
+        reversal between two samples gains (the planning notebook's replanning chain)."""
         x0, y0, x1, y1 = self.limits.workspace_mm
         a = self.limits.amax_mm_s2
-        for p, v, lo, hi, axis in ((x, vx, x0, x1, "x"), (y, vy, y0, y1, "y")):
+        nx0, ny0 = self._to_norm(np.array(x), np.array(y))
+        for p, v, lo, hi, axis, pn, vn in ((x, vx, x0, x1, "x", nx0, vx / self.limits.vmax_mm_s, ),
+                                           (y, vy, y0, y1, "y", ny0, vy / self.limits.vmax_mm_s)):
             room = (hi - p) if v > 0 else (p - lo)
-            if v * v / (2 * a) > room + 1e-9:
-                raise InfeasibleError(
-                    f"start: moving at {v:g} mm/s in {axis}, the gantry cannot stop within the "
-                    f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
-                )
+            if v * v / (2 * a) <= room + 1e-9:
+                continue
+            if self._can_stop_sampled(float(pn), float(vn), 0 if axis == "x" else 1):
+                continue
+            raise InfeasibleError(
+                f"start: moving at {v:g} mm/s in {axis}, the gantry cannot stop within the "
+                f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
+            )
+
+    def _can_stop_sampled(self, p: float, v: float, axis: int, tol: float = 1e-7) -> bool:
+        """Whether the planner's own model (piecewise-constant acceleration on its intervals,
+        |v| <= 1 at the knots, positions in [0, 1] at the output samples, the jerk limit) can
+        bring one axis from (p, v) (normalised) to rest: a small LP over the intervals a full
+        brake needs and a few more (then holding at rest keeps any plan feasible)."""
+        from scipy.optimize import linprog
+
+        lim = self.limits
+        n = math.ceil(lim.vmax_mm_s / (lim.amax_mm_s2 * self.dt) - 1e-9) + 3
+        if lim.jmax_mm_s3 is not None:
+            n += 2 * math.ceil(lim.amax_mm_s2 / (lim.jmax_mm_s3 * self.dt))
+        n = min(self.NT, n)
+        cv, ca2, cvv = float(self._cv[axis]), float(self._ca2[axis]), self._cvv
+        L = np.tril(np.ones((n + 1, n)), -1)  # L[k, i] = 1 for i < k: sums of the first k terms
+        Va, V0 = cvv * L, np.full(n + 1, v)  # v_k = v + cvv * sum_{i<k} a_i
+        # x_k = p + cv * sum_{i<k} v_i + ca2 * sum_{i<k} a_i
+        Xa = cv * (L @ Va[:-1]) + ca2 * L
+        X0 = p + cv * (L @ V0[:-1])
+        rows, offs = [Xa[1:]], [X0[1:]]
+        for j in range(1, self.r):
+            tau = j / self.r
+            rows.append(Xa[:-1] + tau * cv * Va[:-1] + tau * tau * ca2 * np.eye(n))
+            offs.append(X0[:-1] + tau * cv * V0[:-1])
+        Pa, P0 = np.vstack(rows), np.concatenate(offs)
+        A_ub = [Pa, -Pa, Va[1:-1], -Va[1:-1]]
+        b_ub = [1 + tol - P0, P0 + tol, 1 + tol - V0[1:-1], 1 + tol + V0[1:-1]]
+        if self.limits.jmax_mm_s3 is not None and n > 1:
+            jn = self.limits.jmax_mm_s3 * self.dt / self.limits.amax_mm_s2
+            D = np.diff(np.eye(n), axis=0)
+            A_ub += [D, -D]
+            b_ub += [np.full(n - 1, jn + tol), np.full(n - 1, jn + tol)]
+        res = linprog(np.zeros(n), A_ub=np.vstack(A_ub), b_ub=np.concatenate(b_ub),
+                      A_eq=Va[-1:], b_eq=-V0[-1:], bounds=[(-1.0, 1.0)] * n, method="highs")
+        return bool(res.status == 0)
 
     def _split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         N = self.NT

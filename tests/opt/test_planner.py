@@ -164,6 +164,48 @@ def test_bad_input_is_named(small_planner: Planner) -> None:
         PlannerConfig(knots=300, control_intervals=7)
 
 
+def test_a_state_the_braking_tail_reaches_is_a_valid_start(small_planner: Planner) -> None:
+    """The planning notebook's replanning chain (full configuration) stopped with "cannot stop
+    within the workspace": a plan's braking tail bounds positions at the output samples, so
+    it may reverse between two samples and end a plan moving at 60 mm/s 3.55 mm from the
+    wall, where the continuous stopping distance is 3.6 mm. Such a state must start a plan."""
+    p = small_planner
+    assert p.r == 2 and p.dt == pytest.approx(0.2)
+    # the tail: full braking for one interval (sample at 0.1 s at 144.95 mm), back to rest
+    x, v = 145.0 - 3.55, 60.0
+    assert v * v / (2 * p.limits.amax_mm_s2) > 145.0 - x
+    target = TargetGrid(np.ones((10, 10)))
+    for start, vel in (((x, 72.0), (v, 0.0)), ((72.0, 145.0 - x), (0.0, -v)), ((x, 145.0 - x), (v, -v))):
+        res = p.solve(target, start, start_velocity=vel)
+        assert_feasible(res, p.limits, start, vel)
+    # a state no sampled brake recovers from still fails, with the continuous figures named
+    with pytest.raises(InfeasibleError, match="cannot stop"):
+        p.solve(target, (145.0 - 3.0, 72.0), start_velocity=(60.0, 0.0))
+
+
+def test_every_end_state_of_a_replanning_chain_starts_the_next_plan() -> None:
+    """Plans pulled against the walls (mass in the corners), chained from their end states
+    moving, as the planning notebook replans."""
+    planner = Planner(Limits(), dataclasses.replace(SMALL, max_iter=30))
+    v = np.full((20, 20), 0.01)
+    v[0, 0] = v[-1, -1] = v[0, -1] = v[-1, 0] = 1.0
+    target = TargetGrid(v)
+    state, history = (72.5, 72.5, 0.0, 0.0), planner.empty_coverage()
+    for _ in range(4):
+        res = planner.solve(target, state[:2], state[2:], history=history)
+        assert_feasible(res, planner.limits, state[:2], state[2:])
+        history = history + res.coverage
+        state = res.trajectory.end_state()
+        assert max(abs(state[2]), abs(state[3])) > 1.0  # it ends moving
+
+
+def test_start_velocity_within_rounding_of_vmax_is_accepted(small_planner: Planner) -> None:
+    """A plan's end velocity can sit at vmax to IPOPT's bound tolerance (1e-8 relative)."""
+    target = TargetGrid(np.ones((10, 10)))
+    res = small_planner.solve(target, (20.0, 72.0), start_velocity=(120.0 * (1 + 5e-8), 0.0))
+    assert res.vx[0] == pytest.approx(120.0)
+
+
 @pytest.mark.slow
 def test_standard_problem_on_unseen_targets_beats_baselines() -> None:
     """The default planner on targets it was never tuned on: limits, both measures beat the
