@@ -34,6 +34,13 @@ from opt.metrics import evaluate
 from opt.objective import Objective, ObjectiveParams
 from opt.trajectory import Trajectory
 
+# Bounds are checked to 1e-6 (normalised: 0.15 um on the 145 mm token, 1e-6 of vmax). IPOPT
+# relaxes bounds by 1e-8 and the exact re-integration with the accelerations clipped to the
+# limit carries that along the horizon: up to 2e-7 on the planning notebook's 20 s plan of 50
+# intervals, which a tolerance of 1e-7 turned into a brake-to-rest fallback. The start check
+# (`Limits.check_velocity`, `Planner._can_stop_sampled`) accepts what this one does.
+FEASIBILITY_TOL = 1e-6
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -471,7 +478,7 @@ class Planner:
                 f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
             )
 
-    def _can_stop_sampled(self, p: float, v: float, axis: int, tol: float = 1e-7) -> bool:
+    def _can_stop_sampled(self, p: float, v: float, axis: int, tol: float = FEASIBILITY_TOL) -> bool:
         """Whether the planner's own model (piecewise-constant acceleration on its intervals,
         |v| <= 1 at the knots, positions in [0, 1] at the output samples, the jerk limit) can
         bring one axis from (p, v) (normalised) to rest: a small LP over the intervals a full
@@ -526,7 +533,9 @@ class Planner:
             Vn[:, k + 1] = Vn[:, k] + self._cvv * A[:, k]
         return np.concatenate([Xn.T.ravel(), Vn.T.ravel(), A.T.ravel()])
 
-    def _feasible(self, z: np.ndarray, tol: float = 1e-7) -> bool:
+    def _feasible(self, z: np.ndarray, tol: float = FEASIBILITY_TOL) -> bool:
+        """Whether z, re-integrated from its start with the accelerations clipped to the limit,
+        keeps every bound to `tol` (normalised units)."""
         lbx, ubx = self._bounds
         X, V, _ = self._split(z)
         zi = self._integrate(z, X[0, 0], X[1, 0], V[0, 0], V[1, 0])

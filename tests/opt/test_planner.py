@@ -199,6 +199,24 @@ def test_every_end_state_of_a_replanning_chain_starts_the_next_plan() -> None:
         assert max(abs(state[2]), abs(state[3])) > 1.0  # it ends moving
 
 
+def test_a_converging_solve_is_not_replaced_by_the_brake_fallback() -> None:
+    """The planning notebook's sweep (small configuration: 20 s, 100 knots, 50 intervals): the
+    re-integrated plan exceeded the workspace by 1.8e-7 (IPOPT's relaxed bounds carried along
+    the horizon), which the feasibility check's 1e-7 rejected, and the solve fell back to
+    braking at the start (a path of 0 mm)."""
+    n = 100
+    c = (np.arange(n) + 0.5) * 145.0 / n
+    X, Y = np.meshgrid(c, c)
+    v = 0.05 + 0.9 * np.exp(-((X - 40) ** 2 + (Y - 45) ** 2) / (2 * 12**2))
+    v += 0.6 * np.exp(-((X - 110) ** 2 + (Y - 110) ** 2) / (2 * 6**2))
+    v += 1.0 * (np.abs(np.hypot((X - 95) / 30, (Y - 50) / 18) - 1) < 0.08)
+    planner = Planner(Limits(), PlannerConfig(horizon_s=20.0, knots=100, control_intervals=50))
+    res = planner.solve(TargetGrid(v), (72.5, 72.5))
+    assert not res.status.startswith("fallback"), res.status
+    assert_feasible(res, planner.limits, (72.5, 72.5))
+    assert evaluate(TargetGrid(v), res.t, res.x, res.y)["path_mm"] > 1000.0
+
+
 def test_start_velocity_within_rounding_of_vmax_is_accepted(small_planner: Planner) -> None:
     """A plan's end velocity can sit at vmax to IPOPT's bound tolerance (1e-8 relative)."""
     target = TargetGrid(np.ones((10, 10)))
