@@ -466,15 +466,15 @@ class Planner:
         x0, y0, x1, y1 = self.limits.workspace_mm
         a = self.limits.amax_mm_s2
         nx0, ny0 = self._to_norm(np.array(x), np.array(y))
-        for p, v, lo, hi, axis, pn, vn in ((x, vx, x0, x1, "x", nx0, vx / self.limits.vmax_mm_s, ),
-                                           (y, vy, y0, y1, "y", ny0, vy / self.limits.vmax_mm_s)):
+        vmax = self.limits.vmax_mm_s
+        for p, v, lo, hi, axis, pn in ((x, vx, x0, x1, 0, nx0), (y, vy, y0, y1, 1, ny0)):
             room = (hi - p) if v > 0 else (p - lo)
             if v * v / (2 * a) <= room + 1e-9:
                 continue
-            if self._can_stop_sampled(float(pn), float(vn), 0 if axis == "x" else 1):
+            if self._can_stop_sampled(float(pn), v / vmax, axis):
                 continue
             raise InfeasibleError(
-                f"start: moving at {v:g} mm/s in {axis}, the gantry cannot stop within the "
+                f"start: moving at {v:g} mm/s in {'xy'[axis]}, the gantry cannot stop within the "
                 f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
             )
 
