@@ -34,6 +34,13 @@ from opt.metrics import evaluate
 from opt.objective import Objective, ObjectiveParams
 from opt.trajectory import Trajectory
 
+# Bounds are checked to 1e-6 (normalised: 0.15 um on the 145 mm token, 1e-6 of vmax). IPOPT
+# relaxes bounds by 1e-8 and the exact re-integration with the accelerations clipped to the
+# limit carries that along the horizon: up to 2e-7 on the planning notebook's 20 s plan of 50
+# intervals, which a tolerance of 1e-7 turned into a brake-to-rest fallback. The start check
+# (`Limits.check_velocity`, `Planner._can_stop_sampled`) accepts what this one does.
+FEASIBILITY_TOL = 1e-6
+
 
 @dataclass(frozen=True)
 class PlannerConfig:
@@ -51,7 +58,9 @@ class PlannerConfig:
     fourier_terms: K, Fourier basis terms per axis.
     fourier_weight: weight of the Fourier metric (computed on the unit square) against the KL
         measure; 0 for the KL measure alone.
-    points_per_interval: path points per control interval at which the measures are taken.
+    points_per_interval: path points per control interval at which the measures are taken
+        (2 on the standard problem, 150 intervals and 300 knots: the measures are taken at
+        exactly the output samples the benchmark scores).
     max_iter: IPOPT iteration budget of a solve.
     obj_change_tol: stop early (converged) when the objective changes by less than this
         (relative) over `acceptable_iter` iterations.
@@ -62,10 +71,12 @@ class PlannerConfig:
     init_lanes: lanes of the initial lawnmower guess; 0 chooses from the reachable path length.
     init: the initial guess of a cold solve: "lawnmower" (speed-modulated lanes over the
         workspace), "tour" (a tour through points drawn from the target's mass, one per
-        interval, so time follows mass and thin shapes are followed), or "auto" (whichever of
-        the two has the lower objective; one evaluation each).
-    starts: cold solves from the best `starts` guesses (lawnmower, tour, then lawnmowers of
-        other lane counts), each with the full iteration budget; the lowest objective wins.
+        interval, so time follows mass and thin shapes are followed), or "auto" (chosen from the
+        target's shape, `covers_workspace`: the lawnmower when the target has mass on nearly
+        every cell of the workspace, the tour otherwise).
+    starts: cold solves from the best `starts` guesses (the chosen one, the other, then
+        lawnmowers of other lane counts), each with the full iteration budget; the lowest
+        objective wins.
     replan_s: receding horizon in the loop: run only the first replan_s seconds of every plan,
         then replan from where it ended with the history (0: run whole plans).
     """
@@ -78,16 +89,16 @@ class PlannerConfig:
     kl_grid: int = 25
     fourier_terms: int = 20
     fourier_weight: float = 25.0
-    points_per_interval: int = 4
-    max_iter: int = 70
+    points_per_interval: int = 2
+    max_iter: int = 150
     obj_change_tol: float = 1e-5
     acceptable_iter: int = 8
-    lbfgs_memory: int = 6
+    lbfgs_memory: int = 4
     max_wall_s: float = 30.0
     end_at_rest: bool = False
     init_lanes: int = 0
     init: Literal["lawnmower", "tour", "auto"] = "auto"
-    starts: int = 2
+    starts: int = 1
     replan_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -444,15 +455,63 @@ class Planner:
 
     # ------------------------------------------------------------------ internals
     def _check_can_stop(self, x: float, y: float, vx: float, vy: float) -> None:
+        """Raise InfeasibleError when no plan of this planner can start from the state: the
+        gantry cannot come to rest with every output sample inside the workspace.
+
+        The continuous test (v^2 / 2a within the room ahead) is sufficient; when it fails the
+        discrete model decides (`_can_stop_sampled`), because that is what a plan's braking
+        tail guarantees: its positions are bounded at the output samples, so a plan may end
+        in a state whose continuous stopping distance exceeds the room by what the tail's
+        reversal between two samples gains (the planning notebook's replanning chain)."""
         x0, y0, x1, y1 = self.limits.workspace_mm
         a = self.limits.amax_mm_s2
-        for p, v, lo, hi, axis in ((x, vx, x0, x1, "x"), (y, vy, y0, y1, "y")):
+        nx0, ny0 = self._to_norm(np.array(x), np.array(y))
+        vmax = self.limits.vmax_mm_s
+        for p, v, lo, hi, axis, pn in ((x, vx, x0, x1, 0, nx0), (y, vy, y0, y1, 1, ny0)):
             room = (hi - p) if v > 0 else (p - lo)
-            if v * v / (2 * a) > room + 1e-9:
-                raise InfeasibleError(
-                    f"start: moving at {v:g} mm/s in {axis}, the gantry cannot stop within the "
-                    f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
-                )
+            if v * v / (2 * a) <= room + 1e-9:
+                continue
+            if self._can_stop_sampled(float(pn), v / vmax, axis):
+                continue
+            raise InfeasibleError(
+                f"start: moving at {v:g} mm/s in {'xy'[axis]}, the gantry cannot stop within the "
+                f"workspace ({v * v / (2 * a):.2f} mm needed, {room:.2f} mm left)"
+            )
+
+    def _can_stop_sampled(self, p: float, v: float, axis: int, tol: float = FEASIBILITY_TOL) -> bool:
+        """Whether the planner's own model (piecewise-constant acceleration on its intervals,
+        |v| <= 1 at the knots, positions in [0, 1] at the output samples, the jerk limit) can
+        bring one axis from (p, v) (normalised) to rest: a small LP over the intervals a full
+        brake needs and a few more (then holding at rest keeps any plan feasible)."""
+        from scipy.optimize import linprog
+
+        lim = self.limits
+        n = math.ceil(lim.vmax_mm_s / (lim.amax_mm_s2 * self.dt) - 1e-9) + 3
+        if lim.jmax_mm_s3 is not None:
+            n += 2 * math.ceil(lim.amax_mm_s2 / (lim.jmax_mm_s3 * self.dt))
+        n = min(self.NT, n)
+        cv, ca2, cvv = float(self._cv[axis]), float(self._ca2[axis]), self._cvv
+        L = np.tril(np.ones((n + 1, n)), -1)  # L[k, i] = 1 for i < k: sums of the first k terms
+        Va, V0 = cvv * L, np.full(n + 1, v)  # v_k = v + cvv * sum_{i<k} a_i
+        # x_k = p + cv * sum_{i<k} v_i + ca2 * sum_{i<k} a_i
+        Xa = cv * (L @ Va[:-1]) + ca2 * L
+        X0 = p + cv * (L @ V0[:-1])
+        rows, offs = [Xa[1:]], [X0[1:]]
+        for j in range(1, self.r):
+            tau = j / self.r
+            rows.append(Xa[:-1] + tau * cv * Va[:-1] + tau * tau * ca2 * np.eye(n))
+            offs.append(X0[:-1] + tau * cv * V0[:-1])
+        Pa, P0 = np.vstack(rows), np.concatenate(offs)
+        A_ub = [Pa, -Pa, Va[1:-1], -Va[1:-1]]
+        b_ub = [1 + tol - P0, P0 + tol, 1 + tol - V0[1:-1], 1 + tol + V0[1:-1]]
+        if self.limits.jmax_mm_s3 is not None and n > 1:
+            jn = self.limits.jmax_mm_s3 * self.dt / self.limits.amax_mm_s2
+            D = np.diff(np.eye(n), axis=0)
+            A_ub += [D, -D]
+            b_ub += [np.full(n - 1, jn + tol), np.full(n - 1, jn + tol)]
+        res = linprog(np.zeros(n), A_ub=np.vstack(A_ub), b_ub=np.concatenate(b_ub),
+                      A_eq=Va[-1:], b_eq=-V0[-1:], bounds=[(-1.0, 1.0)] * n, method="highs")
+        return bool(res.status == 0)
 
     def _split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         N = self.NT
@@ -474,7 +533,9 @@ class Planner:
             Vn[:, k + 1] = Vn[:, k] + self._cvv * A[:, k]
         return np.concatenate([Xn.T.ravel(), Vn.T.ravel(), A.T.ravel()])
 
-    def _feasible(self, z: np.ndarray, tol: float = 1e-7) -> bool:
+    def _feasible(self, z: np.ndarray, tol: float = FEASIBILITY_TOL) -> bool:
+        """Whether z, re-integrated from its start with the accelerations clipped to the limit,
+        keeps every bound to `tol` (normalised units)."""
         lbx, ubx = self._bounds
         X, V, _ = self._split(z)
         zi = self._integrate(z, X[0, 0], X[1, 0], V[0, 0], V[1, 0])
@@ -541,16 +602,14 @@ class Planner:
         """The cold starts of a solve, best first (config `init`, `starts`)."""
         cfg = self.config
         mower = self.initial_guess(P, start, v0)
-        if cfg.init == "lawnmower" and cfg.starts == 1:
+        if cfg.starts == 1 and (cfg.init == "lawnmower" or (cfg.init == "auto" and covers_workspace(P))):
             return [mower]
         nf = 2 * cfg.kl_grid
         F = _resample(target, self.limits.workspace_mm, nf, nf)
         tour = self.tour_guess(F / F.sum(), start, v0)
         cands = [mower, tour]
-        if cfg.init == "tour":
+        if cfg.init == "tour" or (cfg.init == "auto" and not covers_workspace(P)):
             cands = [tour, mower]
-        elif cfg.init == "auto":
-            cands.sort(key=self._value)
         if cfg.starts > 2:
             base = cfg.init_lanes or self._lanes()
             for n in (max(2, round(base * 0.7)), round(base * 1.4)):
@@ -672,6 +731,19 @@ class Planner:
                 hi = c
         tt = np.concatenate([[0.0], np.cumsum(seg / np.minimum(vmax_n, c / dens))])
         return self._guess_from_path(path, tt, v0)
+
+
+AUTO_FLOOR = 0.2  # a cell "has mass" at >= this fraction of the mean cell mass
+AUTO_COVER = 0.95  # the lawnmower is the guess when at least this share of the cells has mass
+
+
+def covers_workspace(P: np.ndarray) -> bool:
+    """The rule of `init = "auto"`: True (start from the lawnmower) when the target has mass
+    (at least AUTO_FLOOR of the mean) on at least AUTO_COVER of the cells of its grid P, i.e.
+    everywhere the lawnmower goes; False (start from the tour) when parts of the workspace are
+    (almost) empty: thin shapes, spots, a map that covers only part of the workspace."""
+    P = np.asarray(P, float)
+    return bool(np.mean(P >= AUTO_FLOOR * P.mean()) >= AUTO_COVER)
 
 
 class _Recorder:
