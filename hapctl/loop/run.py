@@ -67,10 +67,14 @@ def _default_planner() -> Any:
     guess planned paths at 38 mm/s against 59, took 242 s against 170 and 4-6.5 s per solve
     against 2.5-3.3, for the same test MSE at equal path (0.469 against 0.461 x 1e-4; final
     salience AUC 0.990 against 0.881). At equal time, and in contact time per millimetre, it
-    costs a third more, so the loop keeps the settings results/paper-comparison was run with."""
+    costs a third more, so the loop keeps the settings results/paper-comparison was run with,
+    iteration budget and measure sampling included (the planner's own defaults moved to 150
+    iterations, 2 points per interval and 4 L-BFGS pairs for the family benchmark of issue 14,
+    not measured in the loop)."""
     from opt.planner import PlannerConfig
 
-    return PlannerConfig(end_at_rest=True, init="lawnmower", starts=1)
+    return PlannerConfig(end_at_rest=True, init="lawnmower", starts=1, max_iter=70,
+                         points_per_interval=4, lbfgs_memory=6)
 
 
 @dataclass(frozen=True)
