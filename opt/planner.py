@@ -374,9 +374,13 @@ class Planner:
         start_velocity: tuple[float, float] = (0.0, 0.0),
         history: Coverage | None = None,
         warm: PlanResult | None = None,
+        lanes_axis: str = "x",
     ) -> PlanResult:
         """Plan one horizon from `start` (mm) moving at `start_velocity` (mm/s), continuing the
-        coverage `history`, optionally warm-started from a previous plan of this planner."""
+        coverage `history`, optionally warm-started from a previous plan of this planner.
+        `lanes_axis` is the direction of the lawnmower guesses' lanes ("x" or "y")."""
+        if lanes_axis not in ("x", "y"):
+            raise LimitsError(f"lanes_axis: must be 'x' or 'y', got {lanes_axis!r}")
         lim, cfg, N = self.limits, self.config, self.NT
         sx, sy = float(start[0]), float(start[1])
         lim.check_start(sx, sy)
@@ -416,7 +420,8 @@ class Planner:
         else:
             solver = self._solver
             guesses = [np.clip(g, lbx, ubx) for g in
-                       self.initial_guesses(target, P, (float(nx0), float(ny0)), (vx0, vy0))]
+                       self.initial_guesses(target, P, (float(nx0), float(ny0)), (vx0, vy0),
+                                            lanes_axis)]
         best: tuple[Any, ...] | None = None
         iters = 0
         for x0 in guesses:
@@ -598,10 +603,11 @@ class Planner:
         return self.objective.value(np.concatenate([pts[0], pts[1]]))
 
     def initial_guesses(self, target: TargetGrid, P: np.ndarray, start: tuple[float, float],
-                        v0: tuple[float, float]) -> list[np.ndarray]:
-        """The cold starts of a solve, best first (config `init`, `starts`)."""
+                        v0: tuple[float, float], lanes_axis: str = "x") -> list[np.ndarray]:
+        """The cold starts of a solve, best first (config `init`, `starts`); the lawnmowers'
+        lanes run along `lanes_axis`."""
         cfg = self.config
-        mower = self.initial_guess(P, start, v0)
+        mower = self.initial_guess(P, start, v0, axis=lanes_axis)
         if cfg.starts == 1 and (cfg.init == "lawnmower" or (cfg.init == "auto" and covers_workspace(P))):
             return [mower]
         nf = 2 * cfg.kl_grid
@@ -611,14 +617,16 @@ class Planner:
         if cfg.init == "tour" or (cfg.init == "auto" and not covers_workspace(P)):
             cands = [tour, mower]
         if cfg.starts > 2:
-            base = cfg.init_lanes or self._lanes()
+            base = cfg.init_lanes or self._lanes(lanes_axis)
             for n in (max(2, round(base * 0.7)), round(base * 1.4)):
-                cands.append(self.initial_guess(P, start, v0, lanes=n))
+                cands.append(self.initial_guess(P, start, v0, lanes=n, axis=lanes_axis))
         return cands[: cfg.starts]
 
-    def _lanes(self) -> int:
+    def _lanes(self, axis: str = "x") -> int:
+        """Lanes of a lawnmower along `axis` that the horizon can run at about half the speed limit."""
         cfg, lim = self.config, self.limits
-        return int(np.clip(round(0.55 * lim.vmax_mm_s * cfg.horizon_s / self.W), 2, 60))
+        length = self.W if axis == "x" else self.H
+        return int(np.clip(round(0.55 * lim.vmax_mm_s * cfg.horizon_s / length), 2, 60))
 
     def tour_guess(self, F: np.ndarray, start: tuple[float, float], v0: tuple[float, float]) -> np.ndarray:
         """A tour through one point per control interval drawn from the target mass F (an
@@ -694,24 +702,29 @@ class Planner:
         return np.concatenate([X.T.ravel(), np.clip(Vn, -1, 1).T.ravel(), np.clip(An, -1, 1).T.ravel()])
 
     def initial_guess(self, P: np.ndarray, start: tuple[float, float], v0: tuple[float, float],
-                      lanes: int = 0) -> np.ndarray:
+                      lanes: int = 0, axis: str = "x") -> np.ndarray:
         """A lawnmower through the workspace, entered from the start, whose speed is modulated
-        so that the time spent near each point follows the target mass P (normalised units)."""
+        so that the time spent near each point follows the target mass P (normalised units);
+        its lanes run along `axis`."""
         cfg, lim = self.config, self.limits
         n = P.shape[0]
-        lanes = lanes or cfg.init_lanes or self._lanes()
+        lanes = lanes or cfg.init_lanes or self._lanes(axis)
         h = 1.0 / lanes
-        pts = [np.array(start, float)]
-        corner_y = 0.5 * h if start[1] <= 0.5 else 1.0 - 0.5 * h
-        left = start[0] <= 0.5
-        ys = (np.arange(lanes) + 0.5) * h
-        if corner_y > 0.5:
-            ys = ys[::-1]
-        xs = np.linspace(0.02, 0.98, 100)
-        for j, yv in enumerate(ys):
-            xx = xs if (j % 2 == 0) == left else xs[::-1]
-            pts.append(np.column_stack([xx, np.full_like(xx, yv)]))
+        # built with lanes along the first coordinate, (along, across) = (x, y) or (y, x)
+        along, across = (start[0], start[1]) if axis == "x" else (start[1], start[0])
+        pts = [np.array([along, across], float)]
+        corner = 0.5 * h if across <= 0.5 else 1.0 - 0.5 * h
+        first_low = along <= 0.5
+        cs = (np.arange(lanes) + 0.5) * h
+        if corner > 0.5:
+            cs = cs[::-1]
+        us = np.linspace(0.02, 0.98, 100)
+        for j, cv in enumerate(cs):
+            uu = us if (j % 2 == 0) == first_low else us[::-1]
+            pts.append(np.column_stack([uu, np.full_like(uu, cv)]))
         path = np.vstack([pts[0][None, :], *pts[1:]])
+        if axis == "y":
+            path = path[:, ::-1].copy()
         seg = np.hypot(*np.diff(path, axis=0).T)
         i = np.clip((path[:, 1] * n).astype(int), 0, n - 1)
         j = np.clip((path[:, 0] * n).astype(int), 0, n - 1)

@@ -50,6 +50,10 @@ class LoopConfig:
     """Lane spacing of the dense raster pass that collects the held-out test set (mm)."""
     test_speed_mm_s: float = 60.0
     """Speed of the test raster pass (mm/s)."""
+    lane_axes: Literal["x", "alternate"] = "x"
+    """Direction of the lanes of the ergodic planner's lawnmower guess: "x" every episode, or
+    "alternate" (x, y, x, ...): the solve keeps much of its guess, so plans of one direction
+    train a velocity-conditioned model in that direction only (docs/science.md §8)."""
     test_axes: Literal["x", "xy"] = "xy"
     """Directions of the test raster's lanes: "xy", a pass along x and one along y (a model
     conditioned on the sensor's velocity is scored in both directions; docs/science.md §8), or
@@ -87,6 +91,7 @@ class LoopConfig:
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
         check(self.test_axes in ("x", "xy"), "loop.test_axes", "must be \"x\" or \"xy\"")
+        check(self.lane_axes in ("x", "alternate"), "loop.lane_axes", "must be \"x\" or \"alternate\"")
         check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")
         check(self.ceiling_lane_mm > 0, "loop.ceiling_lane_mm", "must be positive")

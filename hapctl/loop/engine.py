@@ -200,8 +200,10 @@ class Explorer:
         """A Future[Plan] (ergodic strategies) or a Plan (baselines) starting at `start`."""
         x, y, vx, vy = start
         if self.ergodic:
+            # the episode being planned is the len(history)-th: lanes alternate x, y, x, ...
+            axis = "y" if self.cfg.lane_axes == "alternate" and len(self.history) % 2 else "x"
             return self._worker_pool().submit(target, self.workspace_mm, (x, y), (vx, vy),  # type: ignore[arg-type]
-                                              self.history)
+                                              self.history, axis)
         path = min(self.cfg.baseline_speed_mm_s * min(self.episode_s, self.left_s()),
                    max(self.left_mm(), 1.0))
         return baseline_plan(self.cfg.strategy, path, self.parts.limits, (x, y), self.rng,

@@ -102,14 +102,15 @@ class _WorkerState:
 
     def solve(self, target: np.ndarray, extent: tuple[float, float, float, float],
               start: tuple[float, float], start_velocity: tuple[float, float],
-              new_history: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Plan:
+              new_history: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+              lanes_axis: str = "x") -> Plan:
         from opt.grid import TargetGrid
 
         for t, x, y in new_history:
             cov = self.planner.coverage(t, x, y)
             self.history = cov if self.history is None else self.history + cov
         res = self.planner.solve(TargetGrid(target, extent), start, start_velocity,
-                                 history=self.history)
+                                 history=self.history, lanes_axis=lanes_axis)
         metrics = {"kl": float(res.kl), "erg": float(res.erg), "objective": float(res.objective),
                    "solve_cpu_s": float(res.solve_cpu_s), "converged": float(res.converged)}
         return Plan(res.trajectory, float(res.solve_s), int(res.iterations), str(res.status),
@@ -193,12 +194,14 @@ class ErgodicWorker:
 
     def submit(self, target: np.ndarray, extent: tuple[float, float, float, float],
                start: tuple[float, float], start_velocity: tuple[float, float],
-               history: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Future[Plan]:
+               history: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+               lanes_axis: str = "x") -> Future[Plan]:
         """Plan on `target` from `start`; `history` is every path run so far (the process keeps
-        their statistics and is sent only the new ones)."""
+        their statistics and is sent only the new ones); the lawnmower guess's lanes run along
+        `lanes_axis`."""
         new = list(history[self._sent:])
         self._sent = len(history)
-        payload = (np.asarray(target, float), extent, start, start_velocity, new)
+        payload = (np.asarray(target, float), extent, start, start_velocity, new, lanes_axis)
         return self._pool.submit(self._call, "solve", payload)
 
     def stderr_tail(self, n_bytes: int = 4000) -> str:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from opt.baselines import random_walk, raster
-from opt.errors import InfeasibleError, TargetError
+from opt.errors import InfeasibleError, LimitsError, TargetError
 from opt.grid import TargetGrid
 from opt.limits import Limits, check_path
 from opt.metrics import evaluate, kl_grid
@@ -255,3 +255,32 @@ def test_standard_problem_meets_the_benchmark_quality(test_data) -> None:
         assert fig["erg_K20"] <= 1.5 * erg_ref, name
         assert fig["max_axis_speed"] <= 120 * 1.01 and fig["max_axis_acc"] <= 500 * 1.01
         assert fig["out_of_bounds"] == 0
+
+
+def test_lanes_along_y_are_the_x_guess_of_the_transposed_problem(small_planner: Planner,
+                                                                 rng: np.random.Generator) -> None:
+    """On the square workspace with the same limits per axis, the y-lane guess for a target P
+    is the x-lane guess for P transposed with every (x, y) pair swapped."""
+    n = 25
+    P = rng.uniform(0.2, 1.0, (n, n))
+    P /= P.sum()
+    start, v0 = (0.2, 0.7), (0.0, 0.0)
+    gy = small_planner.initial_guess(P, start, v0, axis="y")
+    gx = small_planner.initial_guess(P.T, start[::-1], v0[::-1], axis="x")
+    swap = lambda g: g.reshape(-1, 2)[:, ::-1].ravel()  # noqa: E731
+    np.testing.assert_allclose(gy, swap(gx), atol=1e-12)
+    assert not np.allclose(gy, small_planner.initial_guess(P, start, v0, axis="x"))
+
+
+def test_plans_keep_the_direction_of_their_lanes(small_planner: Planner) -> None:
+    """A uniform target's plan keeps much of its lawnmower guess: mostly along x from x-lanes,
+    mostly along y from y-lanes (the loop's `lane_axes = "alternate"` relies on it)."""
+    share = {}
+    for axis in ("x", "y"):
+        res = small_planner.solve(TargetGrid(np.ones((40, 40))), (20.0, 20.0), lanes_axis=axis)
+        tr = res.trajectory
+        moving = np.hypot(tr.vx, tr.vy) > 1.0
+        share[axis] = float(np.mean(np.abs(tr.vx[moving]) > np.abs(tr.vy[moving])))
+    assert share["x"] > 0.7 and share["y"] < 0.3, share
+    with pytest.raises(LimitsError, match="lanes_axis"):
+        small_planner.solve(TargetGrid(np.ones((40, 40))), (20.0, 20.0), lanes_axis="z")
