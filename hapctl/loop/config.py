@@ -50,10 +50,12 @@ class LoopConfig:
     """Lane spacing of the dense raster pass that collects the held-out test set (mm)."""
     test_speed_mm_s: float = 60.0
     """Speed of the test raster pass (mm/s)."""
-    lane_axes: Literal["x", "alternate"] = "x"
-    """Direction of the lanes of the ergodic planner's lawnmower guess: "x" every episode, or
-    "alternate" (x, y, x, ...): the solve keeps much of its guess, so plans of one direction
-    train a velocity-conditioned model in that direction only (docs/science.md §8)."""
+    lane_axes: Literal["x", "alternate"] = "alternate"
+    """Direction of the lanes of the ergodic planner's lawnmower guess: "alternate" (x, y, x,
+    ... by episode) or "x" every episode (the runs before it). The solve keeps much of its
+    guess, so plans of one direction train a velocity-conditioned model in that direction only;
+    alternating took active / random from 0.78-0.86 to 0.69-0.74 at equal path and from
+    0.90-0.96 to 0.78-0.84 at equal time (docs/science.md §8)."""
     test_axes: Literal["x", "xy"] = "xy"
     """Directions of the test raster's lanes: "xy", a pass along x and one along y (a model
     conditioned on the sensor's velocity is scored in both directions; docs/science.md §8), or
