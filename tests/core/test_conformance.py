@@ -66,7 +66,6 @@ def test_grbl_driver_on_the_emulator_in_memory() -> None:
         emu.stop()
 
 
-@pytest.mark.slow
 @pytest.mark.pty
 def test_grbl_driver_through_sim_serve(serve) -> None:
     g = Grbl.open(serve["gantry"])
@@ -77,7 +76,6 @@ def test_grbl_driver_through_sim_serve(serve) -> None:
         g.close()
 
 
-@pytest.mark.slow
 @pytest.mark.pty
 def test_grbl_driver_process_through_sim_serve(serve) -> None:
     from rig.grbl.process import GrblProcess
@@ -103,7 +101,6 @@ def test_sim_tactile_and_poses() -> None:
         rig.close()
 
 
-@pytest.mark.slow
 @pytest.mark.pty
 def test_biotac_reader_on_the_simulated_bridge(serve) -> None:
     reader = BiotacReader.open(serve["biotac"])
