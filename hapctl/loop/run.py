@@ -62,8 +62,8 @@ def _default_planner() -> Any:
     """Episodes end at rest: GRBL stops at the end of its queue anyway, and the next plan
     starts from rest where the gantry stopped, on every plant alike.
 
-    The loop keeps the lawnmower initial guess and one start (the planner's own default is the
-    tour guess, two starts: docs/planning.md). On the demo's run (leaf, seed 0, 10 m) the tour
+    The loop keeps the lawnmower initial guess and one start (the planner's own default chooses
+    the guess from the target's shape: docs/planning.md). On the demo's run (leaf, seed 0, 10 m) the tour
     guess planned paths at 38 mm/s against 59, took 242 s against 170 and 4-6.5 s per solve
     against 2.5-3.3, for the same test MSE at equal path (0.469 against 0.461 x 1e-4; final
     salience AUC 0.990 against 0.881). At equal time, and in contact time per millimetre, it

@@ -99,8 +99,7 @@ def config_from_checkpoint(path: str | Path) -> ModelConfig:
 def load_model(path: str | Path, config: ModelConfig | None = None) -> CVAE:
     """A CVAE with the weights of checkpoint `path` (eval mode). With `config`, the checkpoint's
     architecture must match it (CheckpointError names the fields that differ)."""
-    state = _read_checkpoint(path)
-    return model_from_state(state, str(path), config if config is not None else config_from_checkpoint(path))
+    return model_from_state(_read_checkpoint(path), str(path), config)
 
 
 def model_from_state(state: dict[str, Any], where: str, config: ModelConfig | None = None) -> CVAE:

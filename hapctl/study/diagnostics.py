@@ -83,18 +83,19 @@ def along_x_share(vx: np.ndarray, vy: np.ndarray, moving_mm_s: float = 1.0) -> f
 def feature_mask(features: np.ndarray, origin_mm: tuple[float, float], cell_mm: float,
                  extent_mm: tuple[float, float, float, float], shape: tuple[int, int],
                  radius_mm: float) -> np.ndarray:
-    """The scene's feature mask (fine grid, rows = y) within `radius_mm`, at the centres of a
-    grid of `shape` over `extent_mm` (nearest fine cell), like the loop's salience mask."""
-    from scipy.ndimage import distance_transform_edt
+    """The scene's stored feature mask (fine grid, rows = y; a run's `scene/features.npy`)
+    within `radius_mm`, at the cell centres of a square grid of `shape` over `extent_mm`: the
+    mask the loop scores salience against (`sim.scenes.FeatureMap.sample`)."""
+    from hapctl.loop.engine import grid_axes
+    from sim.scenes import FeatureMap
 
-    near = distance_transform_edt(~np.asarray(features, bool)) * cell_mm <= radius_mm
-    ny, nx = shape
-    x0, y0, x1, y1 = extent_mm
-    xs = x0 + (np.arange(nx) + 0.5) * (x1 - x0) / nx
-    ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
-    j = np.clip(np.floor((xs - origin_mm[0]) / cell_mm).astype(int), 0, near.shape[1] - 1)
-    i = np.clip(np.floor((ys - origin_mm[1]) / cell_mm).astype(int), 0, near.shape[0] - 1)
-    return np.asarray(near[np.ix_(i, j)])
+    mask = np.asarray(features, bool)
+    fmap = FeatureMap(mask, np.zeros_like(mask), np.zeros(mask.shape, int), origin_mm, cell_mm, ())
+    if shape[0] != shape[1]:
+        raise DataError(f"feature_mask: the grid must be square, got {shape}")
+    xs, ys = grid_axes(extent_mm, shape[0])
+    gx, gy = np.meshgrid(xs, ys)
+    return np.asarray(fmap.sample(gx, gy, "salient", radius_mm=radius_mm))
 
 
 def model_from_checkpoint(data: bytes, where: str) -> Any:
@@ -207,16 +208,18 @@ def _in_cells(x: np.ndarray, y: np.ndarray, cells: np.ndarray,
     return np.asarray(cells[i, j])
 
 
+def _median(values: list[float]) -> float:
+    """The median of the values that are not NaN; NaN when none is."""
+    kept = [v for v in values if not math.isnan(v)]
+    return float(np.median(kept)) if kept else math.nan
+
+
 def summarise(rows: list[dict[str, Any]]) -> dict[str, float]:
     """Medians over a run's episodes (episode 0, planned on a uniform target, left out of the
     target figures; NaNs ignored)."""
     keys = sorted({k for r in rows for k in r if k != "episode"})
-    out: dict[str, float] = {}
-    for k in keys:
-        vals = [r[k] for r in rows if k in r and not (isinstance(r[k], float) and math.isnan(r[k]))
-                and not (k.startswith("target_") and r["episode"] == 0)]
-        out[k] = float(np.median(vals)) if vals else math.nan
-    return out
+    return {k: _median([r[k] for r in rows if k in r
+                        and not (k.startswith("target_") and r["episode"] == 0)]) for k in keys}
 
 
 def diagnose_study(out: str | Path) -> list[dict[str, Any]]:
@@ -241,10 +244,7 @@ def by_arm(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for (scene, arm, protocol), rs in groups.items():
         keys = sorted({k for r in rs for k in r} - {"scene", "arm", "seed", "protocol"})
-        med = {}
-        for k in keys:
-            vals = [r[k] for r in rs if not math.isnan(r.get(k, math.nan))]
-            med[k] = float(np.median(vals)) if vals else math.nan
+        med = {k: _median([r.get(k, math.nan) for r in rs]) for k in keys}
         out.append({"scene": scene, "arm": arm, "protocol": protocol, "seeds": len(rs)} | med)
     return out
 
