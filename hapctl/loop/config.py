@@ -43,6 +43,10 @@ class LoopConfig:
     """Dropout masks whose spread makes the `epistemic` strategy's map."""
     exploration_floor: float = 0.05
     """Least share of the target's mass on the low-entropy part of the scene."""
+    target_power: float = 1.0
+    """Tempering of the target (`active`, `epistemic`): the shifted map is raised to this power
+    before it is normalised. 1 is the paper's target; above 1 the mass gathers on the cells the
+    model is least sure of (docs/science.md §10)."""
     baseline_speed_mm_s: float = 60.0
     """Mean speed used to size a random-walk or raster episode: path per episode = this times
     the planner's horizon (`[planner] horizon_s`, the duration of an episode)."""
@@ -89,6 +93,7 @@ class LoopConfig:
         check(self.latents >= 1, "loop.latents", "must be at least 1")
         check(self.epistemic_passes >= 2, "loop.epistemic_passes", "must be at least 2")
         check(0.0 <= self.exploration_floor < 1.0, "loop.exploration_floor", "must be in [0, 1)")
+        check(0.0 < self.target_power <= 10.0, "loop.target_power", "must be in (0, 10]")
         check(self.baseline_speed_mm_s > 0, "loop.baseline_speed_mm_s", "must be positive")
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")

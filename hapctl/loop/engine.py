@@ -224,14 +224,14 @@ class Explorer:
         model = self.parts.trainer.model
         latents = latents_from_data(model, x_recent, c_recent, self.cfg.latents, self.rng)
         ent = entropy_map(model, self.xs, self.ys, latents)
-        floor = self.cfg.exploration_floor
+        floor, power = self.cfg.exploration_floor, self.cfg.target_power
         if self.parts.trainer.n_samples > 0:
             if self.cfg.strategy == "active":
-                return target_from_entropy(ent, floor=floor), ent
+                return target_from_entropy(ent, floor=floor, power=power), ent
             if self.cfg.strategy == "epistemic":
                 seed = int(self.rng.integers(2**31))
                 spread = epistemic_map(model, self.xs, self.ys, self.cfg.epistemic_passes, seed)
-                return target_from_entropy(spread, floor=floor), ent
+                return target_from_entropy(spread, floor=floor, power=power), ent
         return uniform_target(ent.shape), ent
 
     # -- evaluation -----------------------------------------------------------------------

@@ -261,13 +261,16 @@ def low_entropy_mask(entropy: np.ndarray, low_quantile: float = 0.5) -> np.ndarr
     return h <= np.quantile(h, low_quantile)
 
 
-def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: float = 0.5) -> np.ndarray:
+def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: float = 0.5,
+                        power: float = 1.0) -> np.ndarray:
     """The planner's target from an entropy map: probability mass per cell, summing to 1.
 
-    H is shifted so its minimum is 0 and normalised; then a constant is added to every cell (the
-    paper's exploration constant), the smallest one that puts at least `floor` of the mass on the
-    low-entropy part (`low_entropy_mask`: the cells at or below the `low_quantile` quantile of H).
-    A constant map gives the uniform target. Divide by the cell area for a density in 1/mm^2.
+    H is shifted so its minimum is 0, raised to `power` (1: the paper's target; above 1 a
+    tempered one, whose mass gathers on the highest-entropy cells) and normalised; then a
+    constant is added to every cell (the paper's exploration constant), the smallest one that
+    puts at least `floor` of the mass on the low-entropy part (`low_entropy_mask`: the cells at
+    or below the `low_quantile` quantile of H). A constant map gives the uniform target. Divide
+    by the cell area for a density in 1/mm^2.
     """
     h = np.asarray(entropy, dtype=np.float64)
     if h.ndim != 2 or h.size == 0:
@@ -278,7 +281,11 @@ def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: 
         raise ConfigError(f"floor must be in [0, 1), got {floor}")
     if not (math.isfinite(low_quantile) and 0.0 < low_quantile < 1.0):
         raise ConfigError(f"low_quantile must be in (0, 1), got {low_quantile}")
+    if not (math.isfinite(power) and 0.0 < power <= 10.0):
+        raise ConfigError(f"power must be in (0, 10], got {power}")
     shifted = h - h.min()
+    if power != 1.0:
+        shifted = (shifted / shifted.max()) ** power if shifted.max() > 0 else shifted
     total = shifted.sum()
     if total <= 0.0:
         return uniform_target(h.shape)  # type: ignore[arg-type]

@@ -145,6 +145,14 @@ def test_bad_config_field_is_named(tmp_path, capsys) -> None:
     assert code == 2 and "loop.budgte_mm" in err
 
 
+def test_a_bad_target_power_is_named(tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[loop]\ntarget_power = 0\n")
+    code = main(["sim", "run", "--out", str(tmp_path / "r"), "--config", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "loop.target_power" in err[0] and "(0, 10]" in err[0], err
+
+
 def test_the_camera_setting_is_refused_in_one_line(tmp_path, capsys) -> None:
     cfg = tmp_path / "camera.toml"
     cfg.write_text("[sim]\ncamera = true\n")

@@ -153,6 +153,22 @@ def test_target_shift_and_normalise_when_floor_not_binding() -> None:
     np.testing.assert_allclose(target_from_entropy(h, floor=0.05), (h + 50.0) / 60.0)
 
 
+def test_tempered_target_raises_the_shifted_map_to_the_power() -> None:
+    h = np.array([[-50.0, -49.0], [-48.0, -47.0]])
+    # shifted 0, 1, 2, 3; squared 0, 1, 4, 9: the low part (0 and 1) keeps 1/14 > 5 %, so the
+    # floor does not bind and the target is the squared map, normalised
+    np.testing.assert_allclose(target_from_entropy(h, power=2.0), np.array([[0, 1], [4, 9]]) / 14.0)
+    np.testing.assert_array_equal(target_from_entropy(h, power=1.0), target_from_entropy(h))
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(20, 20))
+    high = m > np.median(m)
+    shares = [target_from_entropy(m, power=g)[high].sum() for g in (0.5, 1.0, 2.0, 4.0)]
+    assert all(b > a for a, b in zip(shares, shares[1:], strict=False))  # tempering concentrates
+    for bad in (0.0, -1.0, math.inf, 11.0):
+        with pytest.raises(ConfigError, match="power must be in"):
+            target_from_entropy(m, power=bad)
+
+
 def test_target_floor_is_met_exactly_when_binding() -> None:
     h = np.zeros((10, 10))
     h[:3] = 100.0  # a sharp map: the low part holds no mass after the shift
