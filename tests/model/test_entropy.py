@@ -163,7 +163,7 @@ def test_tempered_target_raises_the_shifted_map_to_the_power() -> None:
     m = rng.normal(size=(20, 20))
     high = m > np.median(m)
     shares = [target_from_entropy(m, power=g)[high].sum() for g in (0.5, 1.0, 2.0, 4.0)]
-    assert all(b > a for a, b in zip(shares, shares[1:], strict=False))  # tempering concentrates
+    assert np.all(np.diff(shares) > 0)  # tempering concentrates
     for bad in (0.0, -1.0, math.inf, 11.0):
         with pytest.raises(ConfigError, match="power must be in"):
             target_from_entropy(m, power=bad)
