@@ -14,6 +14,7 @@ a different drift, sub-millisecond jitter from the driver).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,3 +67,46 @@ class DeviceClock:
     def to_true(self, t_device_s: float) -> float:
         """Invert the ideal reading (for tests and ground truth)."""
         return (t_device_s - self.config.offset_s) / self._rate
+
+
+class WallLead:
+    """How far a real-time rig's device clocks must run ahead of simulated time to keep the
+    wall clock's pace when the physics falls behind it.
+
+    The crystals of a BioTac bridge and a camera keep real time whatever the host does. On the
+    virtual rig the devices stamp in simulated time, which lags the wall clock by the physics's
+    backlog: with stamps in simulated time a backlog that grows during a run reads on the host as
+    a drifting device clock. `update(t_wall_s, lost_s)` is called after each physics pass with
+    the wall time elapsed minus the simulated time elapsed (the backlog, and any time the loop
+    gave up); the lead is the least backlog over the last `window_s` of wall time (a single late
+    pass does not move it, a sustained shortfall does), less the least backlog seen since the
+    start (the loop's own delay while it keeps up) and a dead band. While the physics keeps up
+    the lead is exactly 0, so the stamps are those of the device clock itself.
+    """
+
+    def __init__(self, window_s: float = 0.5, deadband_s: float = 0.002) -> None:
+        if not (math.isfinite(window_s) and window_s > 0 and math.isfinite(deadband_s) and deadband_s >= 0):
+            raise SimConfigError(f"wall lead: window_s > 0 and deadband_s >= 0 expected, got {window_s}, {deadband_s}")
+        self.window_s = window_s
+        self.deadband_s = deadband_s
+        self.lead_s = 0.0
+        self.last_lost_s = 0.0
+        self._best = math.inf
+        self._since: float | None = None
+        self._window: deque[tuple[float, float]] = deque()  # (t_wall, lost), lost increasing
+
+    def update(self, t_wall_s: float, lost_s: float) -> float:
+        """The lead after a physics pass at wall time `t_wall_s` that left `lost_s` behind."""
+        self.last_lost_s = lost_s
+        self._best = min(self._best, lost_s)
+        if self._since is None:
+            self._since = t_wall_s
+        w = self._window
+        while w and w[-1][1] >= lost_s:  # the sliding window's minimum: a monotone queue
+            w.pop()
+        w.append((t_wall_s, lost_s))
+        while w[0][0] < t_wall_s - self.window_s:
+            w.popleft()
+        if t_wall_s - self._since >= self.window_s:  # a whole window seen
+            self.lead_s = max(0.0, w[0][1] - self._best - self.deadband_s)
+        return self.lead_s

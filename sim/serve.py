@@ -25,7 +25,10 @@
 physics (World + motion) up to the wall clock in 1 ms steps, moves bytes, then sleeps until the
 next chunk or until input arrives. When the physics cannot keep up it says so: a warning with
 the real-time factor (simulated seconds per wall second) is logged (at most every 5 s), and
-simulated time is allowed to fall behind rather than to run in bursts.
+simulated time is allowed to fall behind rather than to run in bursts. The BioTac's and the
+camera's clocks keep wall time meanwhile, as their crystals would (`sim.clocks.WallLead`): their
+stamps are simulated time plus the sustained part of the backlog, exactly simulated time while
+the physics keeps up.
 
 Faults, from the command line (`--fault DEVICE.KIND=VALUE`, repeatable) or the control
 interface (`fault DEVICE.KIND=VALUE`):
@@ -64,13 +67,14 @@ import socket
 import time
 import tty
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from sim.bridge import BioTacBridge, BridgeFaults
 from sim.camstream import CameraStreamServer
+from sim.clocks import WallLead
 from sim.grbl import PROJECT_SETTINGS, EmulatorConfig, GrblEmulator
 
 # The virtual X-Carve: the project's settings (homing, soft limits, 120 mm/s) with the stock
@@ -311,6 +315,7 @@ class VirtualRig:
         self._physics_wall = 0.0
         self._physics_sim = 0.0
         self.rtf = 1.0  # simulated s per wall s over the last window
+        self.wall_lead = WallLead()  # the devices' clocks keep wall time when the physics lags
         self.physics_rtf = math.inf  # simulated s per wall s spent stepping
         self._last_warning = -math.inf
 
@@ -350,6 +355,7 @@ class VirtualRig:
             "t_sim_s": self.sim_time_s,
             "rtf": self.rtf,
             "physics_rtf": self.physics_rtf,
+            "device_clock_lead_s": self.wall_lead.lead_s,
             "gantry": {
                 "path": self.gantry_port.path if self.gantry_port.present else None,
                 "connected": self.gantry_port.connected,
@@ -417,6 +423,7 @@ class VirtualRig:
         wall0 = time.monotonic()
         sim0 = self.world.time_s
         win_wall, win_sim = wall0, sim0
+        start_wall, start_sim, lost0 = wall0, sim0, self.wall_lead.last_lost_s
         while not self._stop:
             t_wall = time.monotonic()
             behind = (sim0 + (t_wall - wall0)) - self.world.time_s
@@ -433,6 +440,8 @@ class VirtualRig:
             spent = time.monotonic() - t_phys
             self._physics_wall += spent
             self._physics_sim += n * dt
+            t_done = t_phys + spent
+            self.wall_lead.update(t_done, lost0 + (t_done - start_wall) - (self.world.time_s - start_sim))
             self._io_out()
             if t_wall - win_wall >= window_s:
                 self.rtf = (self.world.time_s - win_sim) / (t_wall - win_wall)
@@ -480,7 +489,11 @@ class VirtualRig:
             g.trigger_alarm(1)
             g.planner.set_position(*before_machine)
             self.world.step(*before_scene)
-        for sample in self.world.poll_tactile():
+        samples = self.world.poll_tactile()
+        if samples and self.wall_lead.lead_s > 0:  # the bridge's crystal keeps wall time
+            lead = self._device_lead(self.world.tactile_clock)
+            samples = [replace(s, t_device_s=s.t_device_s + lead) for s in samples]
+        for sample in samples:
             self.biotac_port.write(self.bridge.encode(sample))
         if self.config.camera:
             frames = self.world.poll_frames()
@@ -496,8 +509,13 @@ class VirtualRig:
                 due = [f for f in self._frames_pending if f.t_deliver_s <= now + 1e-12]
                 if due:
                     self._frames_pending = [f for f in self._frames_pending if f.t_deliver_s > now + 1e-12]
+                    lead = self._device_lead(self.world.camera_clock) if self.wall_lead.lead_s > 0 else 0.0
                     for f in sorted(due, key=lambda f: f.t_deliver_s):
-                        self.camera.send_frame(f.index, f.t_device_s, f.image)
+                        self.camera.send_frame(f.index, f.t_device_s + lead, f.image)
+
+    def _device_lead(self, clock: Any) -> float:
+        """The wall lead on a device's clock (its rate applied)."""
+        return clock.ideal(self.wall_lead.lead_s) - clock.ideal(0.0)
 
     def _io_in(self) -> None:
         t = self.sim_time_s

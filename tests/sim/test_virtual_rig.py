@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import serial
 
@@ -184,6 +185,59 @@ def test_real_time_lock_and_slow_physics_warning(caplog) -> None:
         assert "physics cannot keep up" in caplog.text and "real-time factor" in caplog.text
     finally:
         rig.close()
+
+
+def test_bridge_clock_keeps_wall_time_when_the_physics_falls_behind() -> None:
+    """A BioTac's crystal keeps real time whatever the host does. With the physics slowed to
+    under half real time, the bridge's stamps still advance with the receive times (slope 1);
+    stamped in simulated time they would advance at the physics's pace (under 0.5), which the
+    alignment reads as a clock drifting by half a million ppm."""
+    import threading
+
+    from sim.serve import ServeConfig, VirtualRig
+
+    rig = VirtualRig(ServeConfig(scene="acrylic_shapes", camera=False, control_port=-1))
+    got: list[tuple[float, int]] = []
+    done = threading.Event()
+
+    def read() -> None:
+        fd = os.open(rig.biotac_port.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        buf = b""
+        try:
+            while not done.is_set():
+                if select.select([fd], [], [], 0.05)[0]:
+                    t = time.monotonic()
+                    buf += os.read(fd, 4096)
+                    frames, _, buf = decode_bridge(buf)
+                    got.extend((t, f[1]) for f in frames)
+        finally:
+            os.close(fd)
+
+    step = rig.world.step
+
+    def slow_step(x: float, y: float) -> None:
+        time.sleep(0.0025)
+        step(x, y)
+
+    rig.world.step = slow_step  # type: ignore[method-assign]
+    reader = threading.Thread(target=read, daemon=True)
+    try:
+        reader.start()
+        time.sleep(0.2)
+        threading.Timer(3.0, rig.stop).start()
+        rig.serve_forever(install_signals=False, rtf_window_s=0.5)
+    finally:
+        done.set()
+        reader.join(2)
+        rig.close()
+    assert rig.rtf < 0.5
+    t_recv = np.array([g[0] for g in got])
+    stamp = 1e-6 * np.array([g[1] for g in got])
+    late = t_recv > t_recv[0] + 1.0  # after the lead's half-second window has filled
+    assert late.sum() > 30
+    slope = np.polyfit(t_recv[late], stamp[late], 1)[0]
+    assert slope == pytest.approx(1.0, abs=0.05), slope
+    assert rig.status()["device_clock_lead_s"] > 0.3
 
 
 # ------------------------------------------------------------------------------------------------
