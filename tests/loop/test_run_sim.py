@@ -122,6 +122,25 @@ def test_same_seed_same_metrics(small_config, tmp_path) -> None:
         assert np.array_equal(ea.entropy, eb.entropy)
 
 
+@pytest.mark.slow
+def test_target_power_tempers_the_planned_target(small_config, tmp_path) -> None:
+    """Two runs of one seed, the paper's target and a tempered one (power 3): episode 0 is the
+    same (a uniform target), so episode 1 is planned on the same entropy map, and its tempered
+    target is the paper's raised to the power (the shifted map is proportional to the paper's
+    target, floor or not), as `target_from_entropy` makes it."""
+    from hapctl.model.entropy import target_from_entropy
+    from hapctl.study.diagnostics import top_share
+
+    base = small_config("active", 600.0, seed=2)
+    tempered = tmp_path / "tempered.toml"
+    tempered.write_text(base.read_text().replace("[loop]\n", "[loop]\ntarget_power = 3.0\n", 1))
+    run_sim("leaf", load_run_config(base), tmp_path / "a", quiet=True)
+    run_sim("leaf", load_run_config(tempered), tmp_path / "b", quiet=True)
+    a, b = load(tmp_path / "a").episodes[1].target, load(tmp_path / "b").episodes[1].target
+    np.testing.assert_allclose(b, target_from_entropy(a, power=3.0), rtol=1e-6, atol=1e-12)
+    assert top_share(b) > top_share(a)
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
