@@ -1,0 +1,95 @@
+"""The leaf's ceiling against its training set (docs/science.md §10).
+
+Trains the run's model the ceiling's way (`hapctl.loop.references.train_to_convergence`: held-out
+blocks of the training windows stop it) on one of the scene's cached rasters and scores it on the
+test set, feature cells and all, x 1e-4. RUN is any run of the scene and seed: it gives the
+config and the tare (a 600 mm random walk will do: see README.md).
+
+    python results/ceiling-bound/training_sets.py RUN dense            # the reference ceiling
+    python results/ceiling-bound/training_sets.py RUN repeat           # the test's lanes again
+    python results/ceiling-bound/training_sets.py RUN test             # the test windows themselves
+    python results/ceiling-bound/training_sets.py RUN dense+repeat
+    python results/ceiling-bound/training_sets.py RUN test --model '{"dropout": 0.0}'
+    python results/ceiling-bound/training_sets.py RUN dense --tare range
+
+`--tare range` normalises each electrode over its range on the dense raster (0.5-99.5 %), the
+paper's "each electrode value is normalized to a range of [0,1]", instead of the loop's rest value
++- `[loop] tare_span_counts`; the units change, so it also prints the scale-free explained share
+on the feature cells, (var - mse) / (var - floor), with var and floor in the same units.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hapctl.loop.references import (
+    CEILING_NOISE_SEED,
+    NOISE_SEED,
+    data_variance,
+    noise_floor,
+    paired,
+    train_to_convergence,
+)
+from hapctl.loop.run import run_config_from_mapping
+from hapctl.loop.tare import Tare
+from hapctl.loop.testset import sim_testset
+from hapctl.model import conditional_mse
+from hapctl.runs import load
+from sim.scenes import load_scene
+
+SETS = ("dense", "repeat", "test", "dense+repeat")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", type=Path)
+    ap.add_argument("train", choices=SETS)
+    ap.add_argument("--model", default="{}", help="JSON of [model] fields to change")
+    ap.add_argument("--tare", choices=("loop", "range"), default="loop")
+    ap.add_argument("--max-steps", type=int, default=20_000)
+    a = ap.parse_args()
+    run = load(a.run)
+    scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
+    cfg = run_config_from_mapping(run.config)
+    lc = cfg.loop
+    model_config = dataclasses.replace(cfg.model, **json.loads(a.model))
+    motion = model_config.motion_condition
+    common = (lc.feature_radius_mm, lc.test_axes)
+    test = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common)
+    repeat = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common,
+                         noise_seed=NOISE_SEED)
+    dense = sim_testset(scene, cfg.sim, lc.seed, lc.ceiling_lane_mm, lc.test_speed_mm_s, *common,
+                        noise_seed=CEILING_NOISE_SEED, offset_mm=lc.ceiling_lane_mm / 2)
+    tare = Tare.from_mapping(run.episodes[-1].alignment["tare"])
+    if a.tare == "range":
+        flat = dense.counts.reshape(-1, 19).astype(float)
+        lo, hi = np.percentile(flat, 0.5, axis=0), np.percentile(flat, 99.5, axis=0)
+        tare = Tare(tare.baseline, lo, np.maximum(hi, lo + 1.0), tare.noise)
+    sets = {"dense": [dense], "repeat": [repeat], "test": [test], "dense+repeat": [dense, repeat]}[a.train]
+    x = np.concatenate([s.x(tare.normalise) for s in sets])
+    c = np.concatenate([s.conditions(motion) for s in sets])
+    t0 = time.time()
+    model, steps = train_to_convergence(model_config, x, c, lc.seed, a.max_steps)
+    xt = test.x(tare.normalise)
+    per = np.asarray(conditional_mse(model, xt, test.conditions(motion), reduction="none"))
+    f = test.feature
+    ia, ib = paired(test, repeat)
+    fa = f[ia]
+    var_f = data_variance(xt[f])
+    floor_f = noise_floor(xt[ia][fa], repeat.x(tare.normalise)[ib][fa])
+    print(json.dumps({
+        "train": a.train, "model": json.loads(a.model), "tare": a.tare, "samples": len(x),
+        "steps": steps, "wall_s": round(time.time() - t0),
+        "all_1e4": round(float(per.mean()) * 1e4, 4), "features_1e4": round(float(per[f].mean()) * 1e4, 4),
+        "features_var_1e4": round(var_f * 1e4, 4), "features_floor_1e4": round(floor_f * 1e4, 4),
+        "explained_features": round((var_f - float(per[f].mean())) / (var_f - floor_f), 4)}))
+
+
+if __name__ == "__main__":
+    main()
