@@ -11,6 +11,7 @@ config and the tare (a 600 mm random walk will do: see README.md).
     python results/ceiling-bound/training_sets.py RUN dense+repeat
     python results/ceiling-bound/training_sets.py RUN test --model '{"dropout": 0.0}'
     python results/ceiling-bound/training_sets.py RUN dense --tare range
+    python results/ceiling-bound/training_sets.py RUN raster --lane 3   # evenly spread, ~205 s
 
 `--tare range` normalises each electrode over its range on the dense raster (0.5-99.5 %), the
 paper's "each electrode value is normalized to a range of [0,1]", instead of the loop's rest value
@@ -43,7 +44,7 @@ from hapctl.model import conditional_mse
 from hapctl.runs import load
 from sim.scenes import load_scene
 
-SETS = ("dense", "repeat", "test", "dense+repeat")
+SETS = ("dense", "repeat", "test", "dense+repeat", "raster")
 
 
 def main() -> None:
@@ -53,6 +54,9 @@ def main() -> None:
     ap.add_argument("--model", default="{}", help="JSON of [model] fields to change")
     ap.add_argument("--tare", choices=("loop", "range"), default="loop")
     ap.add_argument("--max-steps", type=int, default=20_000)
+    ap.add_argument("--lane", type=float, default=3.0,
+                    help="lane spacing of `raster` (mm): a raster in the test's directions and speed, "
+                         "its own noise stream, lanes offset by half a spacing")
     a = ap.parse_args()
     run = load(a.run)
     scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
@@ -71,7 +75,10 @@ def main() -> None:
         flat = dense.counts.reshape(-1, 19).astype(float)
         lo, hi = np.percentile(flat, 0.5, axis=0), np.percentile(flat, 99.5, axis=0)
         tare = Tare(tare.baseline, lo, np.maximum(hi, lo + 1.0), tare.noise)
-    sets = {"dense": [dense], "repeat": [repeat], "test": [test], "dense+repeat": [dense, repeat]}[a.train]
+    sets = {"dense": [dense], "repeat": [repeat], "test": [test], "dense+repeat": [dense, repeat]}.get(a.train)
+    if sets is None:  # raster
+        sets = [sim_testset(scene, cfg.sim, lc.seed, a.lane, lc.test_speed_mm_s, *common,
+                            noise_seed=CEILING_NOISE_SEED + 1, offset_mm=a.lane / 2)]
     x = np.concatenate([s.x(tare.normalise) for s in sets])
     c = np.concatenate([s.conditions(motion) for s in sets])
     t0 = time.time()
@@ -84,7 +91,7 @@ def main() -> None:
     var_f = data_variance(xt[f])
     floor_f = noise_floor(xt[ia][fa], repeat.x(tare.normalise)[ib][fa])
     print(json.dumps({
-        "train": a.train, "model": json.loads(a.model), "tare": a.tare, "samples": len(x),
+        "train": a.train if a.train != "raster" else f"raster {a.lane:g} mm", "model": json.loads(a.model), "tare": a.tare, "samples": len(x),
         "steps": steps, "wall_s": round(time.time() - t0),
         "all_1e4": round(float(per.mean()) * 1e4, 4), "features_1e4": round(float(per[f].mean()) * 1e4, 4),
         "features_var_1e4": round(var_f * 1e4, 4), "features_floor_1e4": round(floor_f * 1e4, 4),
