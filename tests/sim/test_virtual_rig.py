@@ -463,18 +463,23 @@ def test_receive_buffer_overrun_over_the_pty(vrig: VirtualRigClient) -> None:
 
 
 def test_bridge_frames_decode_with_crc(vrig: VirtualRigClient) -> None:
+    lead0 = vrig.control("status")["device_clock_lead_s"]
     with serial.Serial(vrig.info["biotac"], 115200, timeout=0.1) as port:
         t_end = time.monotonic() + 1.0
         data = b""
         while time.monotonic() < t_end:
             data += port.read(4096)
+    lead1 = vrig.control("status")["device_clock_lead_s"]
     frames, bad, _ = decode_bridge(data)
     assert bad == 0
     assert len(frames) > 40
     seqs = [f[0] for f in frames]
     assert all(b - a == 1 for a, b in itertools.pairwise(seqs))
     dts = [b[1] - a[1] for a, b in itertools.pairwise(frames)]
-    assert all(abs(d - 10000) <= 2 for d in dts)  # 100 Hz on the bridge's clock (40 ppm fast)
+    assert all(d > 0 for d in dts)  # monotone, whatever the physics did
+    if lead0 == lead1:  # the physics kept up: 100 Hz on the bridge's clock (40 ppm fast); when it
+        # fell behind meanwhile, the clock kept wall time instead (sim.clocks.WallLead; tested above)
+        assert all(abs(d - 10000) <= 2 for d in dts)
     assert all(0 <= c <= 4095 for f in frames for c in f[2])
 
 
