@@ -167,6 +167,24 @@ def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet | None, normal
         ceiling_steps=int(steps), ceiling_samples=len(dense) if dense is not None else 0)
 
 
+def reference_passes(scene: Any, world_config: Any, seed: int, loop: Any,
+                     directory: Path | None = None) -> tuple[TestSet, TestSet | None]:
+    """The passes the levels are computed from besides the test set itself (each cached): the
+    test raster again with independent noise, and the dense raster the ceiling trains on (lanes
+    `ceiling_lane_mm` apart, midway between the test lanes, in the test's directions; None
+    without a ceiling, `ceiling_max_steps = 0`)."""
+    axes = loop.test_axes
+    repeat = sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
+                         loop.feature_radius_mm, axes, directory, noise_seed=NOISE_SEED)
+    lane = loop.ceiling_lane_mm
+    dense = None
+    if loop.ceiling_max_steps > 0:
+        dense = sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
+                            loop.feature_radius_mm, axes, directory,
+                            noise_seed=CEILING_NOISE_SEED, offset_mm=lane / 2)
+    return repeat, dense
+
+
 def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any, model_config: Any,
                             tare: Any, test: TestSet, directory: Path | None = None,
                             ) -> ReferenceLevels:
@@ -177,14 +195,7 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
     from hapctl.config import to_mapping
 
     axes = loop.test_axes
-    repeat = sim_testset(scene, world_config, seed, loop.test_lane_mm, loop.test_speed_mm_s,
-                         loop.feature_radius_mm, axes, directory, noise_seed=NOISE_SEED)
     lane = loop.ceiling_lane_mm
-    dense = None
-    if loop.ceiling_max_steps > 0:  # the ceiling trains on a dense raster in the test's directions
-        dense = sim_testset(scene, world_config, seed, lane, loop.test_speed_mm_s,
-                            loop.feature_radius_mm, axes, directory,
-                            noise_seed=CEILING_NOISE_SEED, offset_mm=lane / 2)
     extra = {} if axes == "x" else {"axes": axes}  # the along-x levels keep their keys
     digest = cache_key(
         scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
@@ -195,6 +206,7 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
     path = folder / f"{scene.name}-{seed}-{digest}.json"
     if path.exists():
         return ReferenceLevels(**json.loads(path.read_text()))
+    repeat, dense = reference_passes(scene, world_config, seed, loop, directory)
     levels = compute_levels(test, repeat, dense, tare.normalise, model_config, seed,
                             loop.ceiling_max_steps)
     folder.mkdir(parents=True, exist_ok=True)

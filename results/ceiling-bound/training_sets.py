@@ -31,10 +31,8 @@ import numpy as np
 
 from hapctl.loop.references import (
     CEILING_NOISE_SEED,
-    NOISE_SEED,
-    data_variance,
-    noise_floor,
-    paired,
+    compute_levels,
+    reference_passes,
     train_to_convergence,
 )
 from hapctl.loop.run import run_config_from_mapping
@@ -53,11 +51,13 @@ def main() -> None:
     ap.add_argument("train", choices=SETS)
     ap.add_argument("--model", default="{}", help="JSON of [model] fields to change")
     ap.add_argument("--tare", choices=("loop", "range"), default="loop")
-    ap.add_argument("--max-steps", type=int, default=20_000)
+    ap.add_argument("--max-steps", type=int, default=20_000, help="at least 1")
     ap.add_argument("--lane", type=float, default=3.0,
                     help="lane spacing of `raster` (mm): a raster in the test's directions and speed, "
                          "its own noise stream, lanes offset by half a spacing")
     a = ap.parse_args()
+    if a.max_steps < 1:
+        ap.error("--max-steps must be at least 1")
     run = load(a.run)
     scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
     cfg = run_config_from_mapping(run.config)
@@ -66,10 +66,9 @@ def main() -> None:
     motion = model_config.motion_condition
     common = (lc.feature_radius_mm, lc.test_axes)
     test = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common)
-    repeat = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common,
-                         noise_seed=NOISE_SEED)
-    dense = sim_testset(scene, cfg.sim, lc.seed, lc.ceiling_lane_mm, lc.test_speed_mm_s, *common,
-                        noise_seed=CEILING_NOISE_SEED, offset_mm=lc.ceiling_lane_mm / 2)
+    repeat, dense = reference_passes(scene, cfg.sim, lc.seed,
+                                     dataclasses.replace(lc, ceiling_max_steps=a.max_steps))
+    assert dense is not None  # ceiling_max_steps >= 1
     tare = Tare.from_mapping(run.episodes[-1].alignment["tare"])
     if a.tare == "range":
         flat = dense.counts.reshape(-1, 19).astype(float)
@@ -86,10 +85,8 @@ def main() -> None:
     xt = test.x(tare.normalise)
     per = np.asarray(conditional_mse(model, xt, test.conditions(motion), reduction="none"))
     f = test.feature
-    ia, ib = paired(test, repeat)
-    fa = f[ia]
-    var_f = data_variance(xt[f])
-    floor_f = noise_floor(xt[ia][fa], repeat.x(tare.normalise)[ib][fa])
+    levels = compute_levels(test, repeat, None, tare.normalise, model_config, lc.seed, 0)
+    var_f, floor_f = levels.test_var_features, levels.noise_floor_features
     print(json.dumps({
         "train": a.train if a.train != "raster" else f"raster {a.lane:g} mm", "model": json.loads(a.model), "tare": a.tare, "samples": len(x),
         "steps": steps, "wall_s": round(time.time() - t0),
