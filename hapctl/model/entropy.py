@@ -284,8 +284,9 @@ def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: 
     if not (math.isfinite(power) and 0.0 < power <= 10.0):
         raise ConfigError(f"power must be in (0, 10], got {power}")
     shifted = h - h.min()
-    if power != 1.0:
-        shifted = (shifted / shifted.max()) ** power if shifted.max() > 0 else shifted
+    top = shifted.max()
+    if power != 1.0 and top > 0:
+        shifted = (shifted / top) ** power  # scaled first: the total stays finite
     total = shifted.sum()
     if total <= 0.0:
         return uniform_target(h.shape)  # type: ignore[arg-type]
