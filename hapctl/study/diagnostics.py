@@ -275,14 +275,20 @@ def _final(path: str | Path) -> tuple[Any, Any, Any, Any, Any]:
     return run, load_scene(source.removeprefix("builtin:")), run_config_from_mapping(run.config), model, tare
 
 
-def _scores(model: Any, tare: Any, ts: Any, overall: bool = True) -> tuple[float, float]:
-    """(feature-cell, overall) conditional MSE of `model` on the test set `ts` (overall NaN,
-    not computed, when `overall` is False)."""
+def _feature_mse(model: Any, tare: Any, ts: Any) -> float:
+    """Feature-cell conditional MSE of `model` on the test set `ts`."""
+    from hapctl.model.evaluate import conditional_mse
+
+    f = ts.feature
+    return float(conditional_mse(model, ts.x(tare.normalise)[f], ts.conditions(model.config.motion_condition)[f]))
+
+
+def _scores(model: Any, tare: Any, ts: Any) -> tuple[float, float]:
+    """(feature-cell, overall) conditional MSE of `model` on the test set `ts`."""
     from hapctl.model.evaluate import conditional_mse
 
     x, c = ts.x(tare.normalise), ts.conditions(model.config.motion_condition)
-    feature = float(conditional_mse(model, x[ts.feature], c[ts.feature]))
-    return feature, float(conditional_mse(model, x, c)) if overall else math.nan
+    return _feature_mse(model, tare, ts), float(conditional_mse(model, x, c))
 
 
 def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = None) -> dict[str, Any]:
@@ -307,7 +313,7 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
     passes = [cached_sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, speed,
                                  lc.feature_radius_mm, axis=ax) for ax in ("x", axis)]
     for name, ts in (("x", passes[0]), (axis, passes[1]), ("x" + axis, TestSet.join(passes))):
-        out[f"feature_mse_{name}"] = _scores(model, tare, ts, overall=False)[0]
+        out[f"feature_mse_{name}"] = _feature_mse(model, tare, ts)
     return out
 
 
