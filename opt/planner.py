@@ -40,6 +40,7 @@ from opt.trajectory import Trajectory
 # intervals, which a tolerance of 1e-7 turned into a brake-to-rest fallback. The start check
 # (`Limits.check_velocity`, `Planner._can_stop_sampled`) accepts what this one does.
 FEASIBILITY_TOL = 1e-6
+SPEED_FLOOR_WEIGHT = 1.0  # of the speed floor's penalty against the ergodic objective
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,19 @@ class PlannerConfig:
         objective wins.
     replan_s: receding horizon in the loop: run only the first replan_s seconds of every plan,
         then replan from where it ended with the history (0: run whole plans).
+    min_speed_mm_s: least mean speed of a plan over its horizon (mm/s; path length over
+        horizon_s), a constraint of the solve; 0: none. An ergodic plan spends time where the
+        target has mass by slowing down there or by coming back; a concentrated target makes
+        the solve slow down (the loop's plans crawled at 9-54 mm/s on a tempered target,
+        docs/science.md §10), and this makes it come back instead. It is a goal of the solve,
+        not a safety limit: a plan that misses it by the solver's tolerance is still run.
+    speed_floor_mm_s: a soft floor on the speed at every knot (mm/s); 0: none. The objective
+        gains SPEED_FLOOR_WEIGHT times the mean over the horizon's knots of
+        max(0, 1 - |v|^2 / floor^2)^2 (1 for a plan at rest throughout). Where the mean-speed
+        constraint lets a plan crawl over the target's mass and race elsewhere, this keeps it
+        near the floor there too, so its samples are taken at the speed the floor names
+        (the loop's entropy maps are evaluated at the model's `motion_scale_mm_s`). Turns,
+        the start and the end at rest still dip below it.
     """
 
     horizon_s: float = 30.0
@@ -100,6 +114,8 @@ class PlannerConfig:
     init: Literal["lawnmower", "tour", "auto"] = "auto"
     starts: int = 1
     replan_s: float = 0.0
+    min_speed_mm_s: float = 0.0
+    speed_floor_mm_s: float = 0.0
 
     def __post_init__(self) -> None:
         def pos(name: str, integer: bool = False) -> None:
@@ -130,6 +146,10 @@ class PlannerConfig:
             raise LimitsError(f"replan_s: must be in [0, horizon_s], got {self.replan_s!r}")
         if self.init_lanes < 0:
             raise LimitsError(f"init_lanes: must be >= 0, got {self.init_lanes!r}")
+        if not (math.isfinite(self.min_speed_mm_s) and self.min_speed_mm_s >= 0):
+            raise LimitsError(f"min_speed_mm_s: must be >= 0, got {self.min_speed_mm_s!r}")
+        if not (math.isfinite(self.speed_floor_mm_s) and self.speed_floor_mm_s >= 0):
+            raise LimitsError(f"speed_floor_mm_s: must be >= 0, got {self.speed_floor_mm_s!r}")
 
 
 @dataclass(frozen=True)
@@ -244,6 +264,7 @@ class Planner:
         self._cv, self._ca2, self._cvv = cv, ca2, cvv
         if cfg.horizon_s * lim.vmax_mm_s < 1e-9:
             raise LimitsError("horizon too short")
+        check_config(self.limits, cfg)
 
         X = ca.MX.sym("X", 2, NT + 1)
         V = ca.MX.sym("V", 2, NT + 1)
@@ -267,6 +288,20 @@ class Planner:
             g.append(ca.vec(A[:, 1:] - A[:, :-1]))
             lbg.append(-jn * np.ones(2 * (NT - 1)))
             ubg.append(jn * np.ones(2 * (NT - 1)))
+        speed_pen = None
+        if cfg.speed_floor_mm_s > 0:
+            # every knot's shortfall below the floor, relative to it, squared, averaged over the
+            # horizon's knots: 1 for a plan at rest throughout, 0 for one at or above the floor
+            r2 = (cfg.speed_floor_mm_s / lim.vmax_mm_s) ** 2
+            s2 = V[0, :N] ** 2 + V[1, :N] ** 2
+            speed_pen = SPEED_FLOOR_WEIGHT * ca.sum2(ca.fmax(0, 1 - s2 / r2) ** 2) / N
+        if cfg.min_speed_mm_s > 0:
+            # path length over the horizon, the speed at the knots (normalised by vmax; the
+            # 1e-6 keeps the gradient finite at rest) averaged over the N intervals
+            sp = ca.sqrt(V[0, :N] ** 2 + V[1, :N] ** 2 + 1e-6)
+            g.append(ca.sum2(sp) / N)
+            lbg.append(np.array([cfg.min_speed_mm_s / lim.vmax_mm_s]))
+            ubg.append(np.array([np.inf]))
         self._lbg = np.concatenate(lbg)
         self._ubg = np.concatenate(ubg)
 
@@ -295,6 +330,10 @@ class Planner:
         self._fun = ObjectiveFunction("ergodic_objective", self.objective, 2 * self._M)
         zsym = ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(A))
         f = self._fun(ca.vertcat(allpts[0, :].T, allpts[1, :].T))
+        if speed_pen is not None:
+            f = f + speed_pen
+        self._speed_pen_fn = ca.Function("speed_pen", [ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(A))],
+                                         [speed_pen if speed_pen is not None else ca.MX(0)])
         self._points_fn = ca.Function("points", [zsym], [allpts])
         nlp = {"x": zsym, "f": f, "g": ca.vertcat(*g)}
         self._recorder = _Recorder()
@@ -452,7 +491,7 @@ class Planner:
         traj = self._trajectory(z, sx, sy, vx0, vy0)
         pts = np.asarray(self._points_fn(z))
         kl, erg = self.objective.terms(np.concatenate([pts[0], pts[1]]))
-        objective = self.objective.value(np.concatenate([pts[0], pts[1]]))
+        objective = self._value(z)
         cov = Coverage(cfg.horizon_s, self.objective.kernel_stats(pts[0], pts[1], self._w),
                        self.objective.fourier_stats(pts[0], pts[1], self._w))
         return PlanResult(status, converged, traj, kl, erg, objective, solve_s, solve_cpu_s, iters,
@@ -600,7 +639,8 @@ class Planner:
 
     def _value(self, z: np.ndarray) -> float:
         pts = np.asarray(self._points_fn(z))
-        return self.objective.value(np.concatenate([pts[0], pts[1]]))
+        pen = float(self._speed_pen_fn(z)) if self.config.speed_floor_mm_s > 0 else 0.0
+        return self.objective.value(np.concatenate([pts[0], pts[1]])) + pen
 
     def initial_guesses(self, target: TargetGrid, P: np.ndarray, start: tuple[float, float],
                         v0: tuple[float, float], lanes_axis: str = "x") -> list[np.ndarray]:
@@ -744,6 +784,17 @@ class Planner:
                 hi = c
         tt = np.concatenate([[0.0], np.cumsum(seg / np.minimum(vmax_n, c / dens))])
         return self._guess_from_path(path, tt, v0)
+
+
+def check_config(limits: Limits, config: PlannerConfig) -> None:
+    """Raise LimitsError when the settings ask for what the limits cannot give."""
+    if config.min_speed_mm_s > 0.8 * limits.vmax_mm_s:
+        raise LimitsError(f"min_speed_mm_s: {config.min_speed_mm_s:g} mm/s is more than 0.8 x the "
+                          f"speed limit ({limits.vmax_mm_s:g} mm/s per axis): the lanes' turns "
+                          "leave no plan that fast")
+    if config.speed_floor_mm_s > limits.vmax_mm_s:
+        raise LimitsError(f"speed_floor_mm_s: {config.speed_floor_mm_s:g} mm/s is above the speed "
+                          f"limit ({limits.vmax_mm_s:g} mm/s per axis)")
 
 
 AUTO_FLOOR = 0.2  # a cell "has mass" at >= this fraction of the mean cell mass

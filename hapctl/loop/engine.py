@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from hapctl.errors import DataError
+from hapctl.errors import ConfigError, DataError
 from hapctl.loop.config import ERGODIC, LoopConfig
 from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate, truncate_time
 from hapctl.loop.plants import Plant
@@ -115,6 +115,15 @@ class Components:
     features: np.ndarray | None = None  # ground-truth feature mask over the workspace (sim)
     testset: TestSet | None = None
     references: Any = None  # hapctl.loop.references.ReferenceLevels of the test set, if known
+
+    def __post_init__(self) -> None:
+        from opt.errors import LimitsError
+        from opt.planner import check_config
+
+        try:
+            check_config(self.limits, self.planner)
+        except LimitsError as e:
+            raise ConfigError(f"planner.{e}") from None
 
 
 def grid_axes(workspace_mm: tuple[float, float, float, float], n: int) -> tuple[np.ndarray, np.ndarray]:

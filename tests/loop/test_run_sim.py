@@ -172,6 +172,19 @@ def test_a_bad_target_power_is_named(tmp_path, capsys) -> None:
     assert code == 2 and len(err) == 1 and "loop.target_power" in err[0] and "(0, 10]" in err[0], err
 
 
+def test_a_min_speed_beyond_the_plan_limits_is_named(small_config, tmp_path, capsys) -> None:
+    """`[planner] min_speed_mm_s` is checked against the plans' limits (here `[loop]
+    vmax_mm_s`), in one line, before the planner process starts."""
+    path = small_config("active", 500.0)
+    text = path.read_text().replace("[loop]\n", "[loop]\nvmax_mm_s = 60.0\n")
+    path.write_text(text.replace("[planner]\n", "[planner]\nmin_speed_mm_s = 55.0\n"))
+    code = main(["sim", "run", "--scene", "leaf", "--out", str(tmp_path / "r"), "--no-report",
+                 "--config", str(path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "planner.min_speed_mm_s" in err[0] and "0.8 x the speed limit (60 mm/s" in err[0], err
+
+
 def test_the_camera_setting_is_refused_in_one_line(tmp_path, capsys) -> None:
     cfg = tmp_path / "camera.toml"
     cfg.write_text("[sim]\ncamera = true\n")

@@ -284,3 +284,51 @@ def test_plans_keep_the_direction_of_their_lanes(small_planner: Planner) -> None
     assert share["x"] > 0.7 and share["y"] < 0.3, share
     with pytest.raises(LimitsError, match="lanes_axis"):
         small_planner.solve(TargetGrid(np.ones((40, 40))), (20.0, 20.0), lanes_axis="z")
+
+
+def test_min_speed_makes_a_plan_come_back_instead_of_slowing_down() -> None:
+    """`min_speed_mm_s` bounds the plan's mean speed from below: on a spot target the plan
+    without it runs at about 77 mm/s; with 85 it runs at 85 within 2 %, under the same limits."""
+    cfg = dataclasses.replace(SMALL, max_iter=150)
+    g = TargetGrid(np.ones((40, 40)))
+    xc, yc = g.centres()
+    X, Y = np.meshgrid(xc, yc)
+    spot = TargetGrid(0.01 + np.exp(-((X - 100) ** 2 + (Y - 60) ** 2) / (2 * 6.0**2)))
+    limits = Limits()
+    speed = {}
+    for ms in (0.0, 85.0):
+        res = Planner(limits, dataclasses.replace(cfg, min_speed_mm_s=ms)).solve(spot, (20.0, 20.0))
+        assert_feasible(res, limits, (20.0, 20.0))
+        tr = res.trajectory
+        speed[ms] = float(np.mean(np.hypot(tr.vx, tr.vy)))
+    assert speed[0.0] < 80.0, speed
+    assert speed[85.0] >= 85.0 * 0.98, speed
+
+
+@pytest.mark.parametrize("ms, match", [(-1.0, "min_speed_mm_s: must be >= 0"),
+                                       (float("nan"), "min_speed_mm_s: must be >= 0"),
+                                       (100.0, "more than 0.8 x the speed limit")])
+def test_bad_min_speed_is_named(ms: float, match: str) -> None:
+    with pytest.raises(LimitsError, match=match):
+        Planner(Limits(), dataclasses.replace(SMALL, min_speed_mm_s=ms))
+
+
+def test_a_speed_floor_keeps_the_plan_moving_where_the_target_has_mass() -> None:
+    """`speed_floor_mm_s` penalises every knot below the floor: on a thin ring the plan
+    without it slows to about 35 mm/s (10th percentile of its speed away from the start and
+    the end), with a floor of 60 it keeps above 45, for almost the same KL measure."""
+    g = TargetGrid(np.ones((40, 40)))
+    xc, yc = g.centres()
+    X, Y = np.meshgrid(xc, yc)
+    d = np.abs(np.hypot(X - 72, Y - 72) - 40)
+    ring = TargetGrid(0.05 + np.exp(-(d**2) / 18.0))
+    limits = Limits()
+    q10, kl = {}, {}
+    for floor in (0.0, 60.0):
+        res = Planner(limits, dataclasses.replace(SMALL, speed_floor_mm_s=floor)).solve(ring, (20.0, 20.0))
+        assert_feasible(res, limits, (20.0, 20.0))
+        tr = res.trajectory
+        q10[floor] = float(np.percentile(np.hypot(tr.vx, tr.vy)[10:-10], 10))
+        kl[floor] = res.kl
+    assert q10[0.0] < 40.0 and q10[60.0] > 45.0, q10
+    assert kl[60.0] < 1.01 * kl[0.0], kl
