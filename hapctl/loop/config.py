@@ -47,6 +47,11 @@ class LoopConfig:
     """Tempering of the target (`active`, `epistemic`): the shifted map is raised to this power
     before it is normalised. 1 is the paper's target; above 1 the mass gathers on the cells the
     model is least sure of (docs/science.md §10)."""
+    target_allocation: Literal["entropy", "neyman"] = "entropy"
+    """How `active` turns its entropy map into a target: "entropy", mass in proportion to the
+    entropy above its least value (the paper), or "neyman", mass in proportion to the predicted
+    noise's standard deviation, exp(H / dim) (Neyman's allocation: it minimises the summed
+    variance of local means for a given number of samples; `hapctl.model.neyman_target`)."""
     baseline_speed_mm_s: float = 60.0
     """Mean speed used to size a random-walk or raster episode: path per episode = this times
     the planner's horizon (`[planner] horizon_s`, the duration of an episode)."""
@@ -94,6 +99,10 @@ class LoopConfig:
         check(self.epistemic_passes >= 2, "loop.epistemic_passes", "must be at least 2")
         check(0.0 <= self.exploration_floor < 1.0, "loop.exploration_floor", "must be in [0, 1)")
         check(0.0 < self.target_power <= 10.0, "loop.target_power", "must be in (0, 10]")
+        check(self.target_allocation in ("entropy", "neyman"), "loop.target_allocation",
+              "must be \"entropy\" or \"neyman\"")
+        check(self.target_allocation == "entropy" or self.target_power == 1.0, "loop.target_power",
+              "tempers the paper's entropy target only: leave it at 1 with target_allocation = \"neyman\"")
         check(self.baseline_speed_mm_s > 0, "loop.baseline_speed_mm_s", "must be positive")
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")

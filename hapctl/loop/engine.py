@@ -226,6 +226,7 @@ class Explorer:
             entropy_map,
             epistemic_map,
             latents_from_data,
+            neyman_target,
             target_from_entropy,
             uniform_target,
         )
@@ -236,6 +237,8 @@ class Explorer:
         floor, power = self.cfg.exploration_floor, self.cfg.target_power
         if self.parts.trainer.n_samples > 0:
             if self.cfg.strategy == "active":
+                if self.cfg.target_allocation == "neyman":
+                    return neyman_target(ent, model.config.data_dim, floor=floor), ent
                 return target_from_entropy(ent, floor=floor, power=power), ent
             if self.cfg.strategy == "epistemic":
                 seed = int(self.rng.integers(2**31))

@@ -21,6 +21,7 @@ _LAZY = {
     "latents_from_data": "hapctl.model.entropy",
     "prior_latents": "hapctl.model.entropy",
     "target_from_entropy": "hapctl.model.entropy",
+    "neyman_target": "hapctl.model.entropy",
     "uniform_target": "hapctl.model.entropy",
     "gaussian_entropy": "hapctl.model.entropy",
     "reconstruction_mse": "hapctl.model.evaluate",

@@ -290,7 +290,39 @@ def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: 
     total = shifted.sum()
     if total <= 0.0:
         return uniform_target(h.shape)  # type: ignore[arg-type]
-    p = shifted / total
+    return _with_floor(shifted / total, h, floor, low_quantile)
+
+
+def neyman_target(entropy: np.ndarray, dim: int, floor: float = 0.05,
+                  low_quantile: float = 0.5) -> np.ndarray:
+    """The planner's target from an entropy map by the Neyman allocation: mass per cell in
+    proportion to the predicted noise's standard deviation there, then the exploration floor
+    of `target_from_entropy`.
+
+    For N(mu, sigma^2 I_dim), H = dim / 2 log(2 pi e sigma^2), so sigma is exp(H / dim) up to a
+    constant: the square root of the entropy power. Neyman's allocation (sample sizes in
+    proportion to each stratum's standard deviation) minimises the summed variance of the
+    strata's estimated means for a given total; the paper's target gives mass in proportion to
+    the log of sigma above its least value instead. A constant map gives the uniform target.
+    """
+    h = np.asarray(entropy, dtype=np.float64)
+    if h.ndim != 2 or h.size == 0:
+        raise DataError(f"entropy map must be a non-empty 2-d array (rows = y), got shape {h.shape}")
+    if not np.all(np.isfinite(h)):
+        raise DataError("entropy map contains NaN or infinity")
+    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
+        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
+    if not (math.isfinite(floor) and 0.0 <= floor < 1.0):
+        raise ConfigError(f"floor must be in [0, 1), got {floor}")
+    if not (math.isfinite(low_quantile) and 0.0 < low_quantile < 1.0):
+        raise ConfigError(f"low_quantile must be in (0, 1), got {low_quantile}")
+    sd = np.exp((h - h.max()) / dim)  # sigma over the map's largest sigma: in (0, 1]
+    return _with_floor(sd / sd.sum(), h, floor, low_quantile)
+
+
+def _with_floor(p: np.ndarray, h: np.ndarray, floor: float, low_quantile: float) -> np.ndarray:
+    """`p` with the smallest constant added to every cell that puts at least `floor` of the mass
+    on the low-entropy part of `h` (`low_entropy_mask`), renormalised."""
     low = low_entropy_mask(h, low_quantile)
     share = low.sum() / h.size
     if floor >= share:

@@ -172,6 +172,18 @@ def test_a_bad_target_power_is_named(tmp_path, capsys) -> None:
     assert code == 2 and len(err) == 1 and "loop.target_power" in err[0] and "(0, 10]" in err[0], err
 
 
+@pytest.mark.parametrize(("text", "needles"), [
+    ('target_allocation = "sqrt"', ("loop.target_allocation", "not one of 'entropy', 'neyman'")),
+    ('target_allocation = "neyman"\ntarget_power = 2', ("loop.target_power", "entropy target only")),
+])
+def test_a_bad_target_allocation_is_named(text, needles, tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f"[loop]\n{text}\n")
+    code = main(["sim", "run", "--out", str(tmp_path / "r"), "--config", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and all(n in err[0] for n in needles), err
+
+
 def test_a_min_speed_beyond_the_plan_limits_is_named(small_config, tmp_path, capsys) -> None:
     """`[planner] min_speed_mm_s` is checked against the plans' limits (here `[loop]
     vmax_mm_s`), in one line, before the planner process starts."""

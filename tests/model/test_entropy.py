@@ -22,6 +22,7 @@ from hapctl.model.entropy import (
     grid_conditions,
     latents_from_data,
     low_entropy_mask,
+    neyman_target,
     prior_latents,
     target_from_entropy,
     uniform_target,
@@ -167,6 +168,31 @@ def test_tempered_target_raises_the_shifted_map_to_the_power() -> None:
     for bad in (0.0, -1.0, math.inf, 11.0):
         with pytest.raises(ConfigError, match="power must be in"):
             target_from_entropy(m, power=bad)
+
+
+def test_neyman_target_is_in_proportion_to_the_predicted_sd(rng) -> None:
+    """H = dim / 2 log(2 pi e sigma^2): cells whose sigma is 1, 2, 3 and 4 times the least get
+    mass 1 : 2 : 3 : 4 (the low half holds 3/10 > 5 %: no floor); the same sigmas from the
+    Gaussian entropy of known variances give the same target."""
+    dim = 57
+    sigma = np.array([[1.0, 2.0], [3.0, 4.0]])
+    h = gaussian_entropy(np.log(0.01 * sigma**2), dim)
+    np.testing.assert_allclose(neyman_target(h, dim), sigma / 10.0, rtol=1e-12)
+    np.testing.assert_allclose(neyman_target(np.full((3, 3), -40.0), dim), uniform_target((3, 3)))
+    # the floor of the paper's target applies alike: a sharp map keeps 5 % on its low half
+    m = np.zeros((10, 10))
+    m[:3] = 2000.0
+    t = neyman_target(m, dim)
+    assert t.sum() == pytest.approx(1.0) and t[low_entropy_mask(m)].sum() == pytest.approx(0.05)
+    # flatter than the paper's target on a map with a few sharp features
+    h = rng.normal(scale=5.0, size=(30, 30))
+    h[10:13] += 80.0
+    top = h > np.quantile(h, 0.9)
+    assert neyman_target(h, dim)[top].sum() < target_from_entropy(h)[top].sum()
+    with pytest.raises(ConfigError, match="dim must be a positive integer"):
+        neyman_target(h, 0)
+    with pytest.raises(DataError, match="NaN"):
+        neyman_target(np.array([[1.0, np.nan]]), dim)
 
 
 def test_target_floor_is_met_exactly_when_binding() -> None:
