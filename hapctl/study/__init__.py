@@ -13,11 +13,15 @@ never recomputed, and an interrupted study resumes where it stopped.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import shlex
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -77,8 +81,9 @@ def run_study(spec: StudySpec, out: str | Path, *, executor: str = "local",
         display = StudyProgress(total=done + len(tasks), done=done, workers=ex.workers,
                                 enabled=progress)
         ex.on_start = display.started
+        stopped = True
         try:
-            with display:
+            with display, sigterm_as_interrupt():
                 for task, result in ex.map_unordered(tasks):
                     if isinstance(result, BaseException):
                         failures.append(f"{task.run_id}: {type(result).__name__}: {result}")
@@ -86,8 +91,12 @@ def run_study(spec: StudySpec, out: str | Path, *, executor: str = "local",
                     else:
                         save_result(runs_dir / task.run_id, result)
                         display.finished(task, float(result["row"]["wall_s"]))
+            stopped = False
         finally:
-            ex.close()
+            # interrupted: the workers stop too (their runs resume from their last whole
+            # episode when the study is run again), instead of running on without a driver
+            # and holding their run stores' locks
+            ex.close(stop_running=stopped)
     summary = write_outputs(out, spec.default_arm, command=command, wall_s=time.perf_counter() - t0)
     (out / "failures.txt").unlink(missing_ok=True)
     if failures:
@@ -95,6 +104,24 @@ def run_study(spec: StudySpec, out: str | Path, *, executor: str = "local",
         raise StudyError(f"{len(failures)} of {done + len(tasks)} runs failed (kept the rest; "
                          f"see {out / 'failures.txt'}); first: {failures[0]}")
     return summary
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a scheduler, `timeout`, `kill`) stops the study as Ctrl-C does: a
+    KeyboardInterrupt in the main thread. Elsewhere (a study run from a thread) nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def load_rows(out: str | Path) -> list[dict[str, Any]]:

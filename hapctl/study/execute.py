@@ -152,8 +152,15 @@ class LocalExecutor:
     def on_start(self, task: Task) -> None:  # replaced by the study's progress display
         pass
 
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+    def close(self, stop_running: bool = False) -> None:
+        """Shut the pool down; with `stop_running`, terminate the workers' runs first (the
+        study was interrupted) instead of waiting for them."""
+        if stop_running:
+            # ProcessPoolExecutor has no public way to stop running work before Python 3.14
+            for proc in list(getattr(self._pool, "_processes", {}).values()):
+                if proc.is_alive():
+                    proc.terminate()
+        self._pool.shutdown(wait=not stop_running, cancel_futures=True)
 
 
 class RayExecutor:
@@ -175,11 +182,12 @@ class RayExecutor:
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = workers or max(cpus, 1)
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
+        self._running: dict[Any, Task] = {}
 
     def map_unordered(self, tasks: list[Task]) -> Iterator[tuple[Task, dict[str, Any] | BaseException]]:
         ray = self._ray
         pending = list(tasks)
-        running: dict[Any, Task] = {}
+        running = self._running = {}  # what close(stop_running=True) cancels
         while pending or running:
             while pending and len(running) < self.workers:
                 t = pending.pop(0)
@@ -196,7 +204,11 @@ class RayExecutor:
     def on_start(self, task: Task) -> None:
         pass
 
-    def close(self) -> None:
+    def close(self, stop_running: bool = False) -> None:
+        """Disconnect from the cluster; with `stop_running`, cancel the tasks still running."""
+        if stop_running:
+            for ref in list(self._running):
+                self._ray.cancel(ref, force=True)
         self._ray.shutdown()
 
 

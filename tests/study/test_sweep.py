@@ -106,6 +106,64 @@ def test_local_sweep_writes_results_and_resumes(local_study, config, cache, monk
     assert stable(rows(out)) == stable(rs)
 
 
+def children(pid: int) -> set[int]:
+    """The processes whose parent is `pid` (Linux /proc)."""
+    out = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid:
+            out.add(int(stat.parent.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sigterm_stops_the_workers_and_the_study_resumes(tmp_path, config, cache, capsys) -> None:
+    """`kill` of a study's driver stops its workers too (they used to run on without it and
+    keep their run stores locked, so the study run again failed those runs); run again, the
+    study finishes every run."""
+    import time
+
+    out = tmp_path / "study"
+    env = {**os.environ, "HAPCTL_CACHE": str(cache)}
+    proc = subprocess.Popen([sys.executable, "-m", "hapctl.cli", "study", *ARGS, "--config", str(config),
+                             "--out", str(out), "--workers", "2"], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list(out.glob("runs/*/store/run.toml"))) < 2:  # both workers inside a run
+            assert proc.poll() is None and time.monotonic() < deadline, "the study did not start"
+            time.sleep(0.2)
+        workers = children(proc.pid)
+        workers |= {g for w in workers for g in children(w)}  # the runs' planner processes
+        assert workers
+        proc.terminate()
+        assert proc.wait(timeout=60) == 130
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 30
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in workers), "workers ran on after the study was stopped"
+    assert not list(out.glob("runs/*/result.json"))  # stopped before any run finished
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HAPCTL_CACHE", str(cache))
+        summary = study(out, config, capsys=capsys)
+    assert summary["runs"] == 4 and not (out / "failures.txt").exists()
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
