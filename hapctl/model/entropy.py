@@ -272,15 +272,7 @@ def target_from_entropy(entropy: np.ndarray, floor: float = 0.05, low_quantile: 
     or below the `low_quantile` quantile of H). A constant map gives the uniform target. Divide
     by the cell area for a density in 1/mm^2.
     """
-    h = np.asarray(entropy, dtype=np.float64)
-    if h.ndim != 2 or h.size == 0:
-        raise DataError(f"entropy map must be a non-empty 2-d array (rows = y), got shape {h.shape}")
-    if not np.all(np.isfinite(h)):
-        raise DataError("entropy map contains NaN or infinity")
-    if not (math.isfinite(floor) and 0.0 <= floor < 1.0):
-        raise ConfigError(f"floor must be in [0, 1), got {floor}")
-    if not (math.isfinite(low_quantile) and 0.0 < low_quantile < 1.0):
-        raise ConfigError(f"low_quantile must be in (0, 1), got {low_quantile}")
+    h = _checked_map(entropy, floor, low_quantile)
     if not (math.isfinite(power) and 0.0 < power <= 10.0):
         raise ConfigError(f"power must be in (0, 10], got {power}")
     shifted = h - h.min()
@@ -305,19 +297,25 @@ def neyman_target(entropy: np.ndarray, dim: int, floor: float = 0.05,
     strata's estimated means for a given total; the paper's target gives mass in proportion to
     the log of sigma above its least value instead. A constant map gives the uniform target.
     """
+    h = _checked_map(entropy, floor, low_quantile)
+    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
+        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
+    sd = np.exp((h - h.max()) / dim)  # sigma over the map's largest sigma: in (0, 1]
+    return _with_floor(sd / sd.sum(), h, floor, low_quantile)
+
+
+def _checked_map(entropy: np.ndarray, floor: float, low_quantile: float) -> np.ndarray:
+    """The entropy map as float64, with the target's settings checked."""
     h = np.asarray(entropy, dtype=np.float64)
     if h.ndim != 2 or h.size == 0:
         raise DataError(f"entropy map must be a non-empty 2-d array (rows = y), got shape {h.shape}")
     if not np.all(np.isfinite(h)):
         raise DataError("entropy map contains NaN or infinity")
-    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
-        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
     if not (math.isfinite(floor) and 0.0 <= floor < 1.0):
         raise ConfigError(f"floor must be in [0, 1), got {floor}")
     if not (math.isfinite(low_quantile) and 0.0 < low_quantile < 1.0):
         raise ConfigError(f"low_quantile must be in (0, 1), got {low_quantile}")
-    sd = np.exp((h - h.max()) / dim)  # sigma over the map's largest sigma: in (0, 1]
-    return _with_floor(sd / sd.sum(), h, floor, low_quantile)
+    return h
 
 
 def _with_floor(p: np.ndarray, h: np.ndarray, floor: float, low_quantile: float) -> np.ndarray:
