@@ -1,0 +1,60 @@
+"""Paired per-seed ratios of feature-cell MSE across the study directories of this folder
+(same scenes, seeds, budgets and code, each scored with [loop] test_axes = "xy"): the speed
+floor and the arm without it, each against the random walk, and the floor against no floor.
+
+    python results/speed-floor/compare.py   # from the project's root
+"""
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+ARMS = ("floor", "default", "random")
+
+
+def rows() -> dict[tuple[str, str, str, int], dict[str, str]]:
+    out = {}
+    for arm in ARMS:
+        for budget in ("12m", "time"):
+            path = HERE / arm / budget / "results.csv"
+            if path.is_file():
+                for r in csv.DictReader(path.open()):
+                    out[(r["scene"], r["protocol"], arm, int(r["seed"]))] = r
+    return out
+
+
+def ratio(rs, scene, protocol, a, b, seeds) -> list[float]:
+    return [float(rs[(scene, protocol, a, s)]["feature_mse"]) / float(rs[(scene, protocol, b, s)]["feature_mse"])
+            for s in seeds if (scene, protocol, a, s) in rs and (scene, protocol, b, s) in rs]
+
+
+def main() -> None:
+    rs = rows()
+    print("| scene | protocol | arm | feature MSE (1e-4) per seed | speed (mm/s) | time (s) | path (m) | AUC | / random, per seed | median |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for scene, protocol, arm in sorted({k[:3] for k in rs}, key=lambda k: (k[0], k[1], ARMS.index(k[2]))):
+        seeds = sorted(k[3] for k in rs if k[:3] == (scene, protocol, arm))
+        r = [rs[(scene, protocol, arm, s)] for s in seeds]
+
+        def med(key: str, r: list = r) -> float:
+            return float(np.median([float(x[key]) for x in r]))
+
+        q = ratio(rs, scene, protocol, arm, "random", seeds) if arm != "random" else []
+        fm = ", ".join(f"{1e4 * float(x['feature_mse']):.3f}" for x in r)
+        print(f"| {scene} | {protocol} | {arm} | {fm} | "
+              f"{med('mean_speed_mm_s'):.0f} | {med('time_s'):.0f} | {med('path_mm') / 1000:.1f} | "
+              f"{med('salience_auc'):.3f} | {', '.join(f'{v:.2f}' for v in q) or '-'} | "
+              f"{f'{np.median(q):.2f}' if q else '-'} |")
+    print()
+    print("| scene | protocol | floor / no floor, per seed | median |")
+    print("|---|---|---|---|")
+    for scene, protocol in sorted({k[:2] for k in rs}):
+        q = ratio(rs, scene, protocol, "floor", "default", (1, 2, 3))
+        if q:
+            print(f"| {scene} | {protocol} | {', '.join(f'{v:.2f}' for v in q)} | {np.median(q):.2f} |")
+
+
+if __name__ == "__main__":
+    main()
