@@ -84,8 +84,10 @@ class PlannerConfig:
         horizon_s), a constraint of the solve; 0: none. An ergodic plan spends time where the
         target has mass by slowing down there or by coming back; a concentrated target makes
         the solve slow down (the loop's plans crawled at 9-54 mm/s on a tempered target,
-        docs/science.md §10), and this makes it come back instead. It is a goal of the solve,
-        not a safety limit: a plan that misses it by the solver's tolerance is still run.
+        docs/science.md §10). This holds the mean only: a plan may still crawl over the mass
+        and race elsewhere (docs/science.md §11), which `speed_floor_mm_s` does not allow. It
+        is a goal of the solve, not a safety limit: a plan that misses it by the solver's
+        tolerance is still run.
     speed_floor_mm_s: a soft floor on the speed at every knot (mm/s); 0: none. The objective
         gains SPEED_FLOOR_WEIGHT times the mean over the horizon's knots of
         max(0, 1 - |v|^2 / floor^2)^2 (1 for a plan at rest throughout). Where the mean-speed
@@ -332,8 +334,7 @@ class Planner:
         f = self._fun(ca.vertcat(allpts[0, :].T, allpts[1, :].T))
         if speed_pen is not None:
             f = f + speed_pen
-        self._speed_pen_fn = ca.Function("speed_pen", [ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(A))],
-                                         [speed_pen if speed_pen is not None else ca.MX(0)])
+        self._speed_pen_fn = ca.Function("speed_pen", [zsym], [speed_pen if speed_pen is not None else ca.MX(0)])
         self._points_fn = ca.Function("points", [zsym], [allpts])
         nlp = {"x": zsym, "f": f, "g": ca.vertcat(*g)}
         self._recorder = _Recorder()
