@@ -1,6 +1,8 @@
 """Paired per-seed ratios of feature-cell MSE across the study directories of this folder
-(same scenes, seeds, budgets and code, each scored with [loop] test_axes = "xy"): the speed
-floor and the arm without it, each against the random walk, and the floor against no floor.
+(same scenes, seeds and budgets, each scored with [loop] test_axes = "xy"; README.md says at
+which commits): the speed floor with the fine KL measure (`fine`), the speed floor alone, the arm
+with neither (`default`: the loop's default before the fine measure), each against the random
+walk, and each change against the arm it changes.
 
     python results/speed-floor/compare.py   # from the project's root
 """
@@ -11,17 +13,16 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).parent
-ARMS = ("floor", "default", "random")
+ARMS = ("fine", "floor", "default", "random")
+CHANGES = (("floor", "default"), ("fine", "floor"), ("fine", "default"))
 
 
 def rows() -> dict[tuple[str, str, str, int], dict[str, str]]:
     out = {}
     for arm in ARMS:
-        for budget in ("12m", "time"):
-            path = HERE / arm / budget / "results.csv"
-            if path.is_file():
-                for r in csv.DictReader(path.open()):
-                    out[(r["scene"], r["protocol"], arm, int(r["seed"]))] = r
+        for path in sorted((HERE / arm).glob("*/results.csv")):  # 12m, time, 12m-acrylic
+            for r in csv.DictReader(path.open()):
+                out[(r["scene"], r["protocol"], arm, int(r["seed"]))] = r
     return out
 
 
@@ -48,12 +49,13 @@ def main() -> None:
               f"{med('salience_auc'):.3f} | {', '.join(f'{v:.2f}' for v in q) or '-'} | "
               f"{f'{np.median(q):.2f}' if q else '-'} |")
     print()
-    print("| scene | protocol | floor / no floor, per seed | median |")
-    print("|---|---|---|---|")
+    print("| scene | protocol | change | per seed | median |")
+    print("|---|---|---|---|---|")
     for scene, protocol in sorted({k[:2] for k in rs}):
-        q = ratio(rs, scene, protocol, "floor", "default", (1, 2, 3))
-        if q:
-            print(f"| {scene} | {protocol} | {', '.join(f'{v:.2f}' for v in q)} | {np.median(q):.2f} |")
+        for a, b in CHANGES:
+            q = ratio(rs, scene, protocol, a, b, (1, 2, 3))
+            if q:
+                print(f"| {scene} | {protocol} | {a} / {b} | {', '.join(f'{v:.2f}' for v in q)} | {np.median(q):.2f} |")
 
 
 if __name__ == "__main__":
