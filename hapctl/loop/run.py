@@ -70,11 +70,22 @@ def _default_planner() -> Any:
     costs a third more, so the loop keeps the settings results/paper-comparison was run with,
     iteration budget and measure sampling included (the planner's own defaults moved to 150
     iterations, 2 points per interval and 4 L-BFGS pairs for the family benchmark of issue 14,
-    not measured in the loop)."""
+    not measured in the loop).
+
+    The loop plans with two settings of its own (docs/science.md §12), each measured on
+    acrylic_shapes, leaf and leather_triangles, seeds 1-3, at 12 m and at 205 s:
+    - a speed floor of 60 mm/s, the speed the entropy maps are evaluated at
+      (`speed_floor_mm_s`), so the plan comes back to the target's mass instead of crawling
+      over it;
+    - the KL measure at the scale of one electrode's receptive field in the sensor model
+      (`kl_sigma_mm` = 2.5 mm, the 2.5 mm of sim/sensor.py, on a grid of 50 x 50, the entropy
+      map's cells) instead of 5 mm on 25 x 25, so the plan fills the gaps between its lanes.
+    Together they lowered active's feature-cell MSE on all 18 runs (by 1-16 %, median 7 %)."""
     from opt.planner import PlannerConfig
 
     return PlannerConfig(end_at_rest=True, init="lawnmower", starts=1, max_iter=70,
-                         points_per_interval=4, lbfgs_memory=6)
+                         points_per_interval=4, lbfgs_memory=6,
+                         speed_floor_mm_s=60.0, kl_sigma_mm=2.5, kl_grid=50)
 
 
 @dataclass(frozen=True)
