@@ -58,5 +58,24 @@ def main() -> None:
                 print(f"| {scene} | {protocol} | {a} / {b} | {', '.join(f'{v:.2f}' for v in q)} | {np.median(q):.2f} |")
 
 
+def learning() -> None:
+    """Every run's last episode's test MSE over its first, the worst over seeds, per strategy
+    and scene: the studies of every arm, and of `strategies/` (uniform, epistemic and raster
+    with the loop's default since §12)."""
+    worst: dict[tuple[str, str, str, str], float] = {}
+    for path in sorted(HERE.glob("*/*/results.csv")):
+        for r in csv.DictReader(path.open()):
+            t = [float(v) for v in r["test_mse_by_episode"].split()]
+            arm = path.parent.parent.name if r["strategy"] == "active" else r["strategy"]
+            key = (arm, r["scene"], r["protocol"], path.parent.name)
+            worst[key] = max(worst.get(key, 0.0), t[-1] / t[0])
+    print()
+    print("| arm or strategy | scene | protocol | study | test MSE last / first, worst seed |")
+    print("|---|---|---|---|---|")
+    for (arm, scene, protocol, study), v in sorted(worst.items()):
+        print(f"| {arm} | {scene} | {protocol} | {study} | {v:.2f} |")
+
+
 if __name__ == "__main__":
     main()
+    learning()
