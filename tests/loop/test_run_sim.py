@@ -131,12 +131,15 @@ def test_target_power_tempers_the_planned_target(small_config, tmp_path) -> None
     from hapctl.model.entropy import target_from_entropy
     from hapctl.study.diagnostics import top_share
 
-    base = small_config("active", 600.0, seed=2)
+    # two episodes: under the loop's speed floor its first 6 s plan alone covers about 600 mm
+    base = small_config("active", 1000.0, seed=2)
     tempered = tmp_path / "tempered.toml"
     tempered.write_text(base.read_text().replace("[loop]\n", "[loop]\ntarget_power = 3.0\n", 1))
     run_sim("leaf", load_run_config(base), tmp_path / "a", quiet=True)
     run_sim("leaf", load_run_config(tempered), tmp_path / "b", quiet=True)
-    a, b = load(tmp_path / "a").episodes[1].target, load(tmp_path / "b").episodes[1].target
+    ra, rb = load(tmp_path / "a"), load(tmp_path / "b")
+    assert len(ra.episodes) >= 2 and len(rb.episodes) >= 2, (len(ra.episodes), len(rb.episodes))
+    a, b = ra.episodes[1].target, rb.episodes[1].target
     np.testing.assert_allclose(b, target_from_entropy(a, power=3.0), rtol=1e-6, atol=1e-12)
     assert top_share(b) > top_share(a)
 
