@@ -231,7 +231,7 @@ class Explorer:
             uniform_target,
         )
 
-        model = self.parts.trainer.model
+        model = self.parts.trainer.served_model
         latents = latents_from_data(model, x_recent, c_recent, self.cfg.latents, self.rng)
         ent = entropy_map(model, self.xs, self.ys, latents)
         floor, power = self.cfg.exploration_floor, self.cfg.target_power
@@ -252,7 +252,7 @@ class Explorer:
 
         out: dict[str, float] = {}
         ts = self.parts.testset
-        model = self.parts.trainer.model
+        model = self.parts.trainer.served_model
         if ts is not None and len(ts):
             x = ts.x(self.tare.normalise)
             c = ts.conditions(self.motion)

@@ -96,6 +96,16 @@ class ModelConfig:
     """Adam (L2) weight decay."""
     steps_per_data_s: float = 20.0
     """Training budget: optimiser steps owed per second of newly collected data."""
+    ema_decay: float = 0.0
+    """Polyak averaging of the weights: with d > 0 the trainer also keeps an exponential moving
+    average of its weights, moved (1 - d) of the way to the trained weights after every
+    optimiser step, and serves that average wherever the model is read (entropy and epistemic
+    maps, evaluation, checkpoints' `model`); training goes on on the trained weights. The
+    average spans about 1 / (1 - d) steps: 200 at 0.995, 10 s of data at 20 steps per data
+    second; it lags the trained weights by about as much, which shows in the first episode.
+    0: the trained weights themselves (the paper; the default). docs/science.md §13: at 0.995
+    the final model of a replayed run is 2-5 % better for every strategy; in the loop the random
+    walk gains 2-7 %, active 0-3 %, so active's lead shrinks and the default stays 0."""
     logvar_min: float = -14.0
     """Soft lower bound of the decoder's log sigma^2 (sigma = 0.0009 at -14)."""
     logvar_max: float = 2.0
@@ -134,6 +144,8 @@ class ModelConfig:
               f"must be >= 0, got {self.weight_decay}")
         check(math.isfinite(self.steps_per_data_s) and self.steps_per_data_s >= 0.0,
               "steps_per_data_s", f"must be >= 0, got {self.steps_per_data_s}")
+        check(math.isfinite(self.ema_decay) and 0.0 <= self.ema_decay < 1.0, "ema_decay",
+              f"must be in [0, 1), got {self.ema_decay}")
         check(math.isfinite(self.logvar_min) and math.isfinite(self.logvar_max)
               and self.logvar_max > self.logvar_min, "logvar_max",
               f"must exceed logvar_min ({self.logvar_min}), got {self.logvar_max}")

@@ -144,9 +144,9 @@ def run_model_demo(out_dir: str | Path | None = "demo-out", seed: int = 0, data_
     trainer = OnlineTrainer(cfg, seed=seed)
     run = collect_and_train(trainer, fld, data_s, rng)
     x, c = trainer.data(start=max(0, trainer.n_samples - int(SAMPLE_RATE_HZ * 30)))  # last round
-    z = latents_from_data(trainer.model, x, c, n_latents, rng)
-    xs, ys, h, target = map_entropy(trainer.model, fld.workspace_mm, grid, z)
-    figures = evaluate_on_field(trainer.model, fld, h, xs, ys, target, rng)
+    z = latents_from_data(trainer.served_model, x, c, n_latents, rng)
+    xs, ys, h, target = map_entropy(trainer.served_model, fld.workspace_mm, grid, z)
+    figures = evaluate_on_field(trainer.served_model, fld, h, xs, ys, target, rng)
     png = ckpt = None
     if out_dir is not None:
         out = Path(out_dir)

@@ -12,6 +12,12 @@ set for the calling thread during `train_for` and restored after): results then 
 the machine's core count, the other core stays free for collection and entropy maps, and a busy
 machine does not stall an OpenMP team at every one of the ~100 small kernels of a step.
 
+With `config.ema_decay` > 0 the trainer also keeps a moving average of its weights (torch's
+`AveragedModel` with an exponential average, updated after every step) and serves it as
+`served_model`: entropy maps, evaluation and checkpoints read the average, while the optimiser
+goes on with the trained weights. A constant-rate Adam ends a run at a noisy point; the
+average removes most of that noise (docs/science.md §13).
+
 A non-finite loss stops training with TrainingDiverged; the model and optimiser are put back to
 the state after the last call that finished with finite weights. Checkpoints are plain
 `torch.save` dicts of tensors and numbers (loaded with `weights_only=True`); one from another
@@ -30,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from hapctl.config import from_mapping, to_mapping
 from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
@@ -134,6 +141,7 @@ class OnlineTrainer:
         self.threads = threads
         self.model = _seeded_model(cfg, seed)
         self.model.train()
+        self._ema = self._make_average() if cfg.ema_decay > 0.0 else None
         self.generator = torch.Generator().manual_seed(seed + 1)
         self.optimizer = self._make_optimizer()
         self._data_lock = threading.Lock()
@@ -146,6 +154,23 @@ class OnlineTrainer:
         self.data_s = 0.0  # seconds of data credited through train_for
         self._owed = 0.0  # fractional steps carried to the next call
         self._good = self._snapshot()
+
+    def _make_average(self) -> AveragedModel:
+        avg = AveragedModel(self.model, multi_avg_fn=get_ema_multi_avg_fn(self.config.ema_decay))
+        avg.eval()
+        avg.requires_grad_(False)
+        return avg
+
+    @property
+    def served_model(self) -> CVAE:
+        """The weights the trainer serves to whoever reads the model (maps, evaluation,
+        checkpoints' `model`): the moving average with `ema_decay` > 0, else `model`, the
+        weights being trained. Read it between steps (`model_copy` takes a frozen copy)."""
+        if self._ema is None:
+            return self.model
+        served = self._ema.module
+        assert isinstance(served, CVAE)
+        return served
 
     def _make_optimizer(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.model.parameters(), lr=self.config.learning_rate,
@@ -270,6 +295,8 @@ class OnlineTrainer:
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
+                if self._ema is not None:
+                    self._ema.update_parameters(model)
                 self.steps += 1
             s_loss += value
             s_nll += float(nll.detach())
@@ -277,10 +304,10 @@ class OnlineTrainer:
         return s_loss, s_nll, s_kl
 
     def model_copy(self) -> CVAE:
-        """A frozen copy of the current weights (eval mode, no gradients), taken between two
-        optimiser steps: map entropy or evaluate on it while training goes on."""
+        """A frozen copy of the served weights (`served_model`; eval mode, no gradients), taken
+        between two optimiser steps: map entropy or evaluate on it while training goes on."""
         with self._step_lock:
-            copy_ = copy.deepcopy(self.model)
+            copy_ = copy.deepcopy(self.served_model)
         copy_.eval()
         copy_.requires_grad_(False)
         return copy_
@@ -288,6 +315,7 @@ class OnlineTrainer:
     def _snapshot(self) -> dict[str, Any]:
         return {
             "model": copy.deepcopy(self.model.state_dict()),
+            "average": copy.deepcopy(self._ema.state_dict()) if self._ema is not None else None,
             "optimizer": copy.deepcopy(self.optimizer.state_dict()),
             "generator": self.generator.get_state(),
             "steps": self.steps,
@@ -297,18 +325,29 @@ class OnlineTrainer:
         good = self._good
         with self._step_lock:
             self.model.load_state_dict(good["model"])
+            if self._ema is not None:
+                self._ema.load_state_dict(good["average"])
             self.optimizer.load_state_dict(copy.deepcopy(good["optimizer"]))
             self.generator.set_state(good["generator"])
             self.steps = good["steps"]
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue training (not the data): weights, optimiser, RNG, counters."""
+        """Everything needed to continue training (not the data): weights, optimiser, RNG, counters.
+
+        `model` holds the served weights (`served_model`), what a reader of the checkpoint
+        evaluates; with `ema_decay` > 0 the trained weights are under `trained_model` and the
+        average's count under `averaged_steps`."""
         with self._train_lock:
+            extra: dict[str, Any] = {}
+            if self._ema is not None:
+                extra = {"trained_model": copy.deepcopy(self.model.state_dict()),
+                         "averaged_steps": int(self._ema.n_averaged.item())}
             return {
                 "format": CHECKPOINT_FORMAT,
                 "config": to_mapping(self.config),
-                "model": copy.deepcopy(self.model.state_dict()),
+                "model": copy.deepcopy(self.served_model.state_dict()),
+                **extra,
                 "optimizer": copy.deepcopy(self.optimizer.state_dict()),
                 "generator": self.generator.get_state(),
                 "seed": self.seed,
@@ -324,8 +363,15 @@ class OnlineTrainer:
         diffs = _architecture_mismatch(state.get("config", {}), self.config)
         if diffs:
             raise CheckpointError(f"{where}: checkpoint of another architecture: " + "; ".join(diffs))
+        trained: dict[str, torch.Tensor] = state.get("trained_model") or state["model"]
         with self._train_lock, self._step_lock:
-            _load_weights(self.model, state["model"], where)
+            _load_weights(self.model, trained, where)
+            if self._ema is not None:
+                # a checkpoint without an average (ema_decay 0) starts one from its weights
+                self._ema = self._make_average()
+                if "trained_model" in state:
+                    _load_weights(self.served_model, state["model"], where)
+                    self._ema.n_averaged.fill_(int(state.get("averaged_steps", 1)))
             try:
                 self.optimizer.load_state_dict(state["optimizer"])
             except (KeyError, ValueError) as exc:

@@ -122,6 +122,41 @@ def test_same_seed_same_metrics(small_config, tmp_path) -> None:
         assert np.array_equal(ea.entropy, eb.entropy)
 
 
+def test_a_run_with_a_moving_average_scores_and_stores_the_average(small_config, tmp_path) -> None:
+    """With `[model] ema_decay` the average is what every episode is scored on and what its
+    checkpoint serves (`model`); the trained weights ride along (`trained_model`) and score
+    otherwise."""
+    import io
+
+    import torch
+
+    from hapctl.loop.tare import Tare
+    from hapctl.loop.testset import sim_testset
+    from hapctl.model import conditional_mse
+    from hapctl.model.train import model_from_state
+    from sim.scenes import load_scene
+
+    path = small_config("random", 600.0, seed=2)
+    path.write_text(path.read_text().replace("[model]\n", "[model]\nema_decay = 0.9\n"))
+    cfg = load_run_config(path)
+    assert cfg.model.ema_decay == 0.9
+    run_sim("leaf", cfg, tmp_path / "run", quiet=True)
+    run = load(tmp_path / "run")
+    lc = cfg.loop
+    ts = sim_testset(load_scene("leaf"), cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
+                     lc.feature_radius_mm, lc.test_axes)
+    assert len(run.episodes) >= 2
+    for ep in run.episodes:
+        state = torch.load(io.BytesIO(ep.checkpoint or b""), map_location="cpu", weights_only=True)
+        assert state["averaged_steps"] > 0
+        x = ts.x(Tare.from_mapping(ep.alignment["tare"]).normalise)
+        c = ts.conditions(cfg.model.motion_condition)
+        served = float(conditional_mse(model_from_state(state, "served"), x, c))
+        trained = float(conditional_mse(model_from_state(state | {"model": state["trained_model"]}, "trained"), x, c))
+        assert served == pytest.approx(ep.metrics["test_cond_mse"], rel=1e-6)
+        assert trained != pytest.approx(served, rel=1e-4)
+
+
 @pytest.mark.slow
 def test_target_power_tempers_the_planned_target(small_config, tmp_path) -> None:
     """Two runs of one seed, the paper's target and a tempered one (power 3): episode 0 is the

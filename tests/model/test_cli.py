@@ -27,6 +27,11 @@ def test_bench_model_json(capsys) -> None:
     assert r["grid"] == [20, 20] and r["latents"] == 2 and r["torch_threads"] == 1
     assert r["entropy_map_ms"] > 0 and r["train_steps_per_s"] > 0
     assert r["entropy_map_max_abs_diff_nats"] < 1e-3  # the batched pass equals the plain one
+    # with a moving average of the weights, updated after every timed step
+    assert main(["bench", "model", "--json", "--grid", "20", "--latents", "2", "--repeats", "1",
+                 "--train-steps", "3", "--threads", "1", "--ema-decay", "0.995"]) == 0
+    out = capsys.readouterr().out
+    assert "ema_decay 0.995" in out and _last_json(out)["train_steps_per_s"] > 0
 
 
 def test_demo_writes_png_and_checkpoint(tmp_path, capsys) -> None:
@@ -52,6 +57,9 @@ def test_bad_cli_input_is_one_line_exit_2(capsys) -> None:
     assert main(["bench", "model", "--grid", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "--grid" in err[0]
+    assert main(["bench", "model", "--ema-decay", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "ema_decay" in err[0]
 
 
 def test_import_hapctl_model_is_light() -> None:

@@ -231,7 +231,7 @@ def test_model_copy_is_frozen_while_training_goes_on(rng) -> None:
     tr.train_for(0.5)
     frozen = tr.model_copy()
     assert not frozen.training and not any(p.requires_grad for p in frozen.parameters())
-    assert _same(frozen.state_dict(), _weights(tr))
+    assert _same(frozen.state_dict(), tr.served_model.state_dict())
     xs = cell_centres(0, 145, 8)
     z = np.zeros((2, 6), dtype=np.float32)
     before = entropy_map(frozen, xs, xs, z)
@@ -249,3 +249,73 @@ def test_model_copy_is_frozen_while_training_goes_on(rng) -> None:
     np.testing.assert_array_equal(entropy_map(frozen, xs, xs, z), before)
     assert not _same(frozen.state_dict(), _weights(tr))
     assert all(np.isfinite(entropy_map(m, xs, xs, z)).all() for m in copies)
+
+
+EMA = SMALL.replace(ema_decay=0.9)
+PLAIN = SMALL.replace(ema_decay=0.0)
+
+
+def test_the_moving_average_is_the_recursion_over_the_trained_weights(rng) -> None:
+    """Served weights with `ema_decay` d, against the recursion e_1 = w_1, e_k = d e_(k-1) +
+    (1 - d) w_k over the weights of a trainer without an average, step by step: the average does
+    not change the training, and it is what the trainer serves."""
+    x, c = _data(rng, 200)
+    plain, averaged = OnlineTrainer(PLAIN, seed=5), OnlineTrainer(EMA, seed=5)
+    for tr in (plain, averaged):
+        tr.add(x, c)
+    assert plain.served_model is plain.model
+    expected: dict[str, torch.Tensor] = {}
+    for _ in range(12):
+        plain.train_steps(1)
+        w = {k: v.double() for k, v in plain.model.named_parameters()}
+        expected = w if not expected else {k: 0.9 * expected[k] + 0.1 * w[k] for k in w}
+    averaged.train_steps(12)
+    assert _same(_weights(plain), _weights(averaged))  # training itself is untouched
+    served = dict(averaged.served_model.named_parameters())
+    for k, v in expected.items():
+        torch.testing.assert_close(served[k].double(), v, rtol=1e-5, atol=1e-6)
+    # 12 steps of a 10-step average lag the trained weights: the two differ
+    assert not _same(averaged.served_model.state_dict(), _weights(averaged))
+    frozen = averaged.model_copy()
+    assert _same(frozen.state_dict(), averaged.served_model.state_dict())
+    assert not frozen.training and not averaged.served_model.training
+
+
+def test_a_checkpoint_with_an_average_serves_it_and_continues_identically(tmp_path, rng) -> None:
+    x, c = _data(rng, 200)
+    a = OnlineTrainer(EMA, seed=3)
+    a.add(x, c)
+    a.train_for(1.05)
+    path = a.save(tmp_path / "model.pt")
+    # a reader of the checkpoint evaluates the served (averaged) weights
+    assert _same(load_model(path).state_dict(), a.served_model.state_dict())
+    b = OnlineTrainer(EMA, seed=99)
+    b.add(x, c)
+    b.load(path)
+    assert _same(_weights(a), _weights(b))
+    a.train_for(1.05)
+    b.train_for(1.05)
+    assert _same(_weights(a), _weights(b))
+    assert _same(a.served_model.state_dict(), b.served_model.state_dict())
+    # a checkpoint without an average: training continues from its weights, the average starts there
+    p0 = OnlineTrainer(PLAIN, seed=3)
+    p0.add(x, c)
+    p0.train_for(1.05)
+    d = OnlineTrainer(EMA, seed=0)
+    d.add(x, c)
+    d.load(p0.save(tmp_path / "plain.pt"))
+    assert _same(_weights(d), _weights(p0))
+    assert _same(d.served_model.state_dict(), _weights(p0))
+
+
+def test_divergence_restores_the_average_too(rng) -> None:
+    tr = OnlineTrainer(EMA, seed=0)
+    tr.add(*_data(rng, 100))
+    tr.train_for(0.5)
+    good = {k: v.clone() for k, v in tr.served_model.state_dict().items()}
+    with torch.no_grad():
+        tr.model.decoder[1].weight[0, 0] = float("nan")
+    with pytest.raises(TrainingDiverged):
+        tr.train_for(0.5)
+    assert _same(tr.served_model.state_dict(), good)
+
