@@ -15,8 +15,8 @@ machine does not stall an OpenMP team at every one of the ~100 small kernels of 
 With `config.ema_decay` > 0 the trainer also keeps a moving average of its weights (torch's
 `AveragedModel` with an exponential average, updated after every step) and serves it as
 `served_model`: entropy maps, evaluation and checkpoints read the average, while the optimiser
-goes on with the trained weights. A constant-rate Adam ends a run at a noisy point; the
-average removes most of that noise (docs/science.md §13).
+goes on with the trained weights. A constant-rate Adam ends a run at a noisy point; on the
+runs of docs/science.md §13 the average's final model is 2-5 % better from the same data.
 
 A non-finite loss stops training with TrainingDiverged; the model and optimiser are put back to
 the state after the last call that finished with finite weights. Checkpoints are plain
