@@ -16,7 +16,7 @@ def bench_model(
     threads: int = typer.Option(0, help="torch threads = entropy-map workers (0: torch's default, the cores)."),
     train_threads: int = typer.Option(1, help="Trainer's torch threads (OnlineTrainer's default 1; 0: --threads)."),
     encoding: str = typer.Option("", help="Condition encoding, plain or fourier (default: the config's)."),
-    ema_decay: float = typer.Option(-1.0, "--ema-decay", help="[model] ema_decay of the trainer (default: the config's); its moving average is updated after every timed step."),
+    ema_decay: float | None = typer.Option(None, "--ema-decay", help="[model] ema_decay of the trainer (default: the config's); its moving average is updated after every timed step."),
 ) -> None:
     """Benchmark the CVAE: entropy-map latency and training throughput."""
     from hapctl.benchmarks.model import run_model_benchmark
@@ -29,7 +29,7 @@ def bench_model(
     changes: dict[str, object] = {}
     if encoding:
         changes["condition_encoding"] = encoding
-    if ema_decay != -1.0:
+    if ema_decay is not None:
         changes["ema_decay"] = ema_decay
     try:
         config = ModelConfig().replace(**changes)
