@@ -105,7 +105,8 @@ class ModelConfig:
     second; it lags the trained weights by about as much, which shows in the first episode.
     0: the trained weights themselves (the paper; the default). docs/science.md §13: at 0.995
     the final model of a replayed run is 2-5 % better for every strategy; in the loop the random
-    walk gains 2-7 %, active 0-3 %, so active's lead shrinks and the default stays 0."""
+    walk gains up to 7 % (median 3 %), active up to 4 % on the leaf and leather_triangles but
+    loses on 3 of 6 acrylic_shapes runs, so active's lead shrinks and the default stays 0."""
     logvar_min: float = -14.0
     """Soft lower bound of the decoder's log sigma^2 (sigma = 0.0009 at -14)."""
     logvar_max: float = 2.0
