@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Literal
 
@@ -129,13 +130,14 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 
 
 def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_rows: int,
-                 workers: int) -> torch.Tensor:
+                 workers: int, tick: Callable[[], None] | None = None) -> torch.Tensor:
     """Mean over the latents of the decoder's log sigma^2 at every encoded condition row of `fc`.
 
     Blocks of (one latent, `chunk_rows` cells) are independent: with `workers` > 1 they run on
     that many threads with one torch thread each (robust on a loaded machine, where OpenMP
     teams stall at every barrier). Each block writes its own rows, and the mean over latents is
-    taken in a fixed order, so the result does not depend on the worker count or scheduling."""
+    taken in a fixed order, so the result does not depend on the worker count or scheduling.
+    `tick`, if given, is called in the calling thread after every block."""
     import torch
     import torch.nn.functional as F
 
@@ -169,22 +171,28 @@ def _grid_logvar(model: CVAE, fc: torch.Tensor, latents: torch.Tensor, chunk_row
             out[k, s:s + rows] = soft_bound(torch.addmm(b_out, h, w_out)[:, 0], lo, hi)
 
     if workers > 1 and len(blocks) > 1:
-        list(_pool(workers).map(run, blocks))
+        for _ in _pool(workers).map(run, blocks):
+            if tick is not None:
+                tick()
     else:
         for block in blocks:
             run(block)
+            if tick is not None:
+                tick()
     return out.mean(dim=0)
 
 
 def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.ndarray,
-                chunk_rows: int = CHUNK_ROWS, workers: int | None = None) -> np.ndarray:
+                chunk_rows: int = CHUNK_ROWS, workers: int | None = None,
+                tick: Callable[[], None] | None = None) -> np.ndarray:
     """H averaged over `latents` (L, latent_dim) on the grid `xs_mm` x `ys_mm`: shape (ny, nx), rows = y
     (for a motion-conditioned model, also over `MAP_HEADINGS` directions: `map_conditions`).
 
     One batched pass in inference mode, without dropout whatever the model's mode (the mode is
     not touched). `workers` threads share the blocks of the pass (default: torch's thread count
     of the calling thread). While a trainer updates the weights, map a frozen copy
-    (`OnlineTrainer.model_copy()`)."""
+    (`OnlineTrainer.model_copy()`). `tick`, if given, is called in the calling thread after every
+    block of (one latent, `chunk_rows` cells): a real-time loop services its devices there."""
     import torch
 
     from hapctl.model.cvae import as_tensor
@@ -199,13 +207,14 @@ def entropy_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, latents: np.n
     cond, k = map_conditions(cfg, xs, ys)
     with torch.inference_mode():
         fc = model.encode_condition(as_tensor(cond))
-        mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows, n_workers)
+        mean_logvar = _grid_logvar(model, fc, as_tensor(z), chunk_rows, n_workers, tick)
     per_cell = mean_logvar.numpy().reshape(k, ys.size * xs.size).mean(axis=0)
     return gaussian_entropy(per_cell, cfg.data_dim).reshape(ys.size, xs.size)
 
 
 def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int = 16,
-                  seed: int = 0, chunk_rows: int = CHUNK_ROWS) -> np.ndarray:
+                  seed: int = 0, chunk_rows: int = CHUNK_ROWS,
+                  tick: Callable[[], None] | None = None) -> np.ndarray:
     """The model's own uncertainty about its prediction at each grid cell: the variance, over
     `passes` dropout masks (MC dropout, the training's rate), of the decoder mean at the prior
     mean latent z = 0 (the conditional prediction the test MSE scores), averaged over the 57
@@ -214,7 +223,8 @@ def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int
     Unlike the entropy of the decoder's output (aleatoric: high where the signal itself is
     variable, however much data there is), this falls where data has pinned the model down.
     Each pass uses one mask for the whole grid (one sample of the function), drawn from a
-    generator seeded with `seed`; the model's mode is not touched."""
+    generator seeded with `seed`; the model's mode is not touched. `tick`, if given, is called
+    after every block of `chunk_rows` cells."""
     import torch
 
     from hapctl.model.cvae import as_tensor, dropout_masks
@@ -242,6 +252,8 @@ def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int
                 out = model._decode(z[s:s + chunk_rows], fc[s:s + chunk_rows], masks)[0].double()
                 mean[s:s + chunk_rows] += out
                 sq[s:s + chunk_rows] += out * out
+                if tick is not None:
+                    tick()
     mean /= passes
     var = (sq / passes - mean * mean).clamp_(min=0.0) * (passes / (passes - 1))
     return var.mean(dim=1).numpy().reshape(k, ys.size * xs.size).mean(axis=0).reshape(ys.size, xs.size)

@@ -31,6 +31,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -222,12 +223,14 @@ class OnlineTrainer:
         """How many steps `train_for(collected_s)` would run now."""
         return math.floor(self._owed + self.config.steps_per_data_s * collected_s + 1e-9)
 
-    def train_for(self, collected_s: float) -> dict[str, float]:
+    def train_for(self, collected_s: float, tick: Callable[[], None] | None = None) -> dict[str, float]:
         """Run the optimiser steps owed for `collected_s` seconds of newly collected data.
 
-        Returns a summary: steps run, total steps, mean loss / NLL / KL of those steps, samples
-        held, elapsed wall time and steps per second. Raises DataError when steps are owed but
-        no data has been added, TrainingDiverged on a non-finite loss (weights restored)."""
+        `tick`, if given, is called after every step (a real-time loop services its devices
+        there: a few seconds of steps must not silence the gantry's driver). Returns a summary:
+        steps run, total steps, mean loss / NLL / KL of those steps, samples held, elapsed wall
+        time and steps per second. Raises DataError when steps are owed but no data has been
+        added, TrainingDiverged on a non-finite loss (weights restored)."""
         if not (isinstance(collected_s, int | float) and math.isfinite(collected_s) and collected_s >= 0):
             raise ConfigError(f"collected_s must be a finite number >= 0, got {collected_s!r}")
         with self._train_lock:
@@ -236,7 +239,7 @@ class OnlineTrainer:
                 raise DataError("no data to train on: add samples before training (empty dataset)")
             self._owed = self._owed + self.config.steps_per_data_s * collected_s - n_steps
             self.data_s += float(collected_s)
-            return self._train(n_steps)
+            return self._train(n_steps, tick)
 
     def train_steps(self, n_steps: int) -> dict[str, float]:
         """Run exactly `n_steps` steps outside the per-second budget (benchmarks, warm starts)."""
@@ -247,13 +250,13 @@ class OnlineTrainer:
                 raise DataError("no data to train on: add samples before training (empty dataset)")
             return self._train(n_steps)
 
-    def _train(self, n_steps: int) -> dict[str, float]:
+    def _train(self, n_steps: int, tick: Callable[[], None] | None = None) -> dict[str, float]:
         prev = torch.get_num_threads()
         if self.threads is not None and self.threads != prev:
             torch.set_num_threads(self.threads)
         try:
             t0 = time.perf_counter()
-            sums = self._run_steps(n_steps)
+            sums = self._run_steps(n_steps, tick)
             elapsed = time.perf_counter() - t0
         finally:
             if torch.get_num_threads() != prev:
@@ -276,7 +279,7 @@ class OnlineTrainer:
             "steps_per_s": n_steps / elapsed if n_steps and elapsed > 0 else float("nan"),
         }
 
-    def _run_steps(self, n_steps: int) -> tuple[float, float, float]:
+    def _run_steps(self, n_steps: int, tick: Callable[[], None] | None = None) -> tuple[float, float, float]:
         model, opt, gen = self.model, self.optimizer, self.generator
         batch = self.config.batch_size
         model.train()
@@ -301,6 +304,8 @@ class OnlineTrainer:
             s_loss += value
             s_nll += float(nll.detach())
             s_kl += float(kl.detach())
+            if tick is not None:
+                tick()
         return s_loss, s_nll, s_kl
 
     def model_copy(self) -> CVAE:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from hapctl.model.entropy import (
     grid_conditions,
     latents_from_data,
     low_entropy_mask,
+    map_conditions,
     neyman_target,
     prior_latents,
     target_from_entropy,
@@ -83,6 +85,33 @@ def test_workers_do_not_change_the_map(rng) -> None:
     np.testing.assert_array_equal(one, three)
     with pytest.raises(ConfigError, match="workers"):
         entropy_map(model, xs, ys, z, workers=0)
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_the_tick_comes_after_every_block_and_changes_nothing(workers: int, rng) -> None:
+    """A real-time loop polls its drivers from the tick: once per (latent, chunk of rows) block,
+    in the calling thread; the map is the same, and a fault raised there ends the map."""
+    torch.manual_seed(1)
+    model = CVAE(ModelConfig())
+    xs, ys = cell_centres(0, 145, 30), cell_centres(0, 145, 20)
+    z = rng.standard_normal((5, 6)).astype(np.float32)
+    rows = map_conditions(model.config, xs, ys)[0].shape[0]  # the cells times the map's headings
+    calls: list[int] = []
+    caller = threading.get_ident()
+    ticked = entropy_map(model, xs, ys, z, chunk_rows=64, workers=workers,
+                         tick=lambda: calls.append(threading.get_ident()))
+    assert len(calls) == len(z) * math.ceil(rows / 64) and set(calls) == {caller}
+    np.testing.assert_array_equal(ticked, entropy_map(model, xs, ys, z, chunk_rows=64, workers=workers))
+
+    def fault() -> None:
+        calls.append(0)
+        if len(calls) > 3:
+            raise RuntimeError("the gantry faulted")
+
+    calls.clear()
+    with pytest.raises(RuntimeError, match="the gantry faulted"):
+        entropy_map(model, xs, ys, z, chunk_rows=64, workers=workers, tick=fault)
+    assert len(calls) == 4
 
 
 def test_map_is_mean_over_latents(rng) -> None:

@@ -96,6 +96,27 @@ def test_lockstep_runs_are_bit_for_bit_repeatable(rng) -> None:
     assert not _same(_weights(other), runs[0][0])
 
 
+def test_the_tick_comes_after_every_step_and_changes_nothing(rng) -> None:
+    """A real-time loop polls its drivers from the tick, once per optimiser step; the weights
+    are those of a run without it, and a fault raised there ends the call."""
+    x, c = _data(rng, 80)
+    plain, ticked = OnlineTrainer(SMALL, seed=3), OnlineTrainer(SMALL, seed=3)
+    plain.add(x, c)
+    ticked.add(x, c)
+    calls: list[int] = []
+    info = ticked.train_for(2.3, tick=lambda: calls.append(ticked.steps))
+    assert plain.train_for(2.3)["steps"] == info["steps"] == 23
+    assert calls == list(range(1, 24))  # after each step, with the step counted
+    assert _same(_weights(plain), _weights(ticked))
+
+    def fault() -> None:
+        raise RuntimeError("the gantry faulted")
+
+    with pytest.raises(RuntimeError, match="the gantry faulted"):
+        ticked.train_for(1.0, tick=fault)
+    assert ticked.steps == 24  # the step before the fault was whole
+
+
 def test_feeding_from_a_thread_while_training(rng) -> None:
     tr = OnlineTrainer(SMALL, seed=0)
     tr.add(*_data(rng, 50))
