@@ -233,7 +233,7 @@ class Explorer:
 
         model = self.parts.trainer.served_model
         latents = latents_from_data(model, x_recent, c_recent, self.cfg.latents, self.rng)
-        ent = entropy_map(model, self.xs, self.ys, latents)
+        ent = entropy_map(model, self.xs, self.ys, latents, tick=self.plant.service)
         floor, power = self.cfg.exploration_floor, self.cfg.target_power
         if self.parts.trainer.n_samples > 0:
             if self.cfg.strategy == "active":
@@ -242,7 +242,8 @@ class Explorer:
                 return target_from_entropy(ent, floor=floor, power=power), ent
             if self.cfg.strategy == "epistemic":
                 seed = int(self.rng.integers(2**31))
-                spread = epistemic_map(model, self.xs, self.ys, self.cfg.epistemic_passes, seed)
+                spread = epistemic_map(model, self.xs, self.ys, self.cfg.epistemic_passes, seed,
+                                       tick=self.plant.service)
                 return target_from_entropy(spread, floor=floor, power=power), ent
         return uniform_target(ent.shape), ent
 
@@ -333,6 +334,8 @@ class Explorer:
                 self.plant.advance(0.02)
             t_start = self.plant.now()
             self.plant.gantry.follow(tr.t - tr.t[0], tr.x, tr.y)
+            if self.plant.realtime:  # the loop's silences while this episode moves
+                self.plant.take_gap_max_s()
             t_end = t_start + float(tr.t[-1] - tr.t[0])
             last_episode = (plan.path_mm >= self.left_mm() - 1e-6
                             or float(tr.t[-1] - tr.t[0]) >= self.left_s() - 1e-6)
@@ -397,7 +400,7 @@ class Explorer:
                             carry = batch[-2:]
                     # train for the data collected in this chunk
                     if trainer.n_samples >= 16:
-                        info = trainer.train_for(len(s.frames) / TACTILE_HZ)
+                        info = trainer.train_for(len(s.frames) / TACTILE_HZ, tick=self.plant.service)
                         steps += int(info.get("steps", 0))
                         if math.isfinite(info.get("loss", math.nan)):
                             loss = float(info["loss"])
@@ -416,6 +419,7 @@ class Explorer:
             finally:
                 raw.close()
             t_done = self.plant.now()
+            gap_s = self.plant.take_gap_max_s() if self.plant.realtime else None
             self.collect_s += t_done - t_start
             self._pending, self._carry = pend_frames, carry
             self._recent = ep.tail(self.plant.now() - 5.0)
@@ -467,6 +471,8 @@ class Explorer:
                 "latency_shift_rms_mm": (latency_check.shift_rms_mm if latency_check else math.nan),
                 "latency_accepted": bool(latency_check.accepted) if latency_check else True,
             }
+            if gap_s is not None:  # a rig: the longest the gantry's driver went without a poll
+                metrics["host_gap_max_s"] = gap_s
             result = EpisodeResult(k, plan, target, entropy, smp_all, metrics,
                                    self.clocks.to_dict(), _checkpoint_bytes(trainer))
             self.store.save_episode(

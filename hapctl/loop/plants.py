@@ -7,11 +7,17 @@ a clock and a way to let time pass:
   deterministic).
 - `RigPlant`: the rig drivers on real ports, the physical gantry or the virtual rig of
   `hapctl sim serve` (`advance` waits `dt_s` of wall time while the drivers' threads collect).
+
+Between two `advance` calls the loop does its own work (windowing, training steps, entropy
+maps). It calls `service()` between slices of that work, so that on a rig the drivers hear
+from it every `service_s` however long the work takes: GRBL's driver stops the machine when the
+host loop has been silent for `host_watchdog_s` while it moves.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -39,6 +45,14 @@ class Plant(Protocol):
 
     def advance(self, dt_s: float) -> None:
         """Let `dt_s` of plant time pass (simulate it, or wait for it)."""
+
+    def service(self) -> None:
+        """Between slices of the loop's own work: raise a fault a driver has recorded and let
+        the drivers hear from the loop (nothing to do in lockstep, where no time passes)."""
+
+    def take_gap_max_s(self) -> float:
+        """The longest the drivers went without hearing from the loop since the last call (s;
+        NaN in lockstep)."""
 
     def close(self) -> None: ...
 
@@ -80,6 +94,12 @@ class SimPlant:
     def advance(self, dt_s: float) -> None:
         self.rig.advance(dt_s)
 
+    def service(self) -> None:
+        """Nothing: in lockstep no time passes while the loop works."""
+
+    def take_gap_max_s(self) -> float:
+        return math.nan
+
     def truth(self) -> Any:
         return self.rig.truth()
 
@@ -96,9 +116,13 @@ class RigPlant:
     poses: Any  # a tag tracker over a rig.camera.Camera
     name: str = "rig"
     realtime: bool = True
+    service_s: float = 0.25  # the loop polls the gantry at least this often (while not blocked)
 
     def __post_init__(self) -> None:
         self._deadline = time.monotonic()
+        self._polled = self._deadline  # when the plant last polled the gantry
+        self._gap_from = self._deadline  # since when the current gap counts
+        self._gap_max_s = 0.0
 
     def now(self) -> float:
         return time.monotonic()
@@ -108,14 +132,40 @@ class RigPlant:
         raise the first fault a driver thread has recorded."""
         self._deadline = max(self._deadline + dt_s, time.monotonic())
         while True:
-            for dev in (self.gantry, self.tactile, self.poses):
-                fault = getattr(dev, "fault", None)
-                if fault is not None:
-                    raise fault
+            self._check_faults()
+            self.service()
             left = self._deadline - time.monotonic()
             if left <= 0:
                 return
             time.sleep(min(left, 0.02))
+
+    def service(self) -> None:
+        """If `service_s` has passed since the last poll: raise a fault a driver has recorded,
+        and poll the gantry (a host call: the driver's host watchdog counts the loop's silence
+        from the last one). Only the loop calls this, from its own work and from `advance`: a
+        loop that hangs still trips the watchdog."""
+        now = time.monotonic()
+        if now - self._polled < self.service_s:
+            return
+        self._check_faults()
+        self.gantry.busy()  # raises the gantry's latched fault, too
+        self._gap_max_s = max(self._gap_max_s, now - self._gap_from)
+        self._polled = self._gap_from = now
+
+    def take_gap_max_s(self) -> float:
+        """The longest the loop went without polling the gantry since the last call of this
+        (s), the current gap included; the next gap counts from now. The gantry's host watchdog
+        faults at `host_watchdog_s` of silence while the machine moves."""
+        now = time.monotonic()
+        gap = max(self._gap_max_s, now - self._gap_from)
+        self._gap_max_s, self._gap_from = 0.0, now
+        return gap
+
+    def _check_faults(self) -> None:
+        for dev in (self.gantry, self.tactile, self.poses):
+            fault = getattr(dev, "fault", None)
+            if fault is not None:
+                raise fault
 
     def close(self) -> None:
         """Stop the machine (jog cancel), then close the gantry, the sensor and the camera."""

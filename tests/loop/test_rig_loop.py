@@ -57,11 +57,11 @@ calibration = "{calibration}"
 scene = "leaf (virtual rig)"
 on_alarm = "home"  # a port open resets the board (DTR) and GRBL's position with it: $H
 # this machine's 2 cores run the simulated rig, the loop, its planner process and other jobs:
-# host stalls of a few tenths of a second happen, which the defaults (0.5 s) treat as faults;
-# and the loop once went 5.06 s without calling the driver (the host watchdog's default is 5 s:
-# CI failed with "host loop silent"); the watchdog itself is tested in tests/rig
+# host stalls of a few tenths of a second happen, which the stream watchdog's default (0.5 s)
+# treats as faults. The host watchdog keeps its default (5 s): the loop polls the gantry between
+# training steps and blocks of its maps (`RigPlant.service`), and every episode's longest
+# silence (`host_gap_max_s`) is asserted below
 stream_watchdog_s = 1.5
-host_watchdog_s = 15.0
 {extra}
 """ + SHORT.format(budget=budget_mm))
     return path
@@ -124,6 +124,10 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
                     "plan_solve_s", "n_samples"):
             assert key in m, key
         assert m["train_steps"] > 0
+        # the loop's longest silence towards the gantry's driver while the episode moved: 0.30-0.44 s
+        # measured here (0.25 s polls); before the loop polled between training steps it was
+        # 4.4 s on an idle machine and tripped the 5 s watchdog under CI's load
+        assert 0.2 < m["host_gap_max_s"] < 2.0, m
         smp = ep.samples
         assert len(smp["c"]) >= 0.6 * 100 * m["duration_s"]  # most 100 Hz frames became samples
         assert np.mean(smp["usable"]) > 0.8

@@ -1,0 +1,91 @@
+"""`RigPlant`'s polls of the drivers between slices of the loop's work, on a fake clock: the
+rate, the faults they raise and the longest silence they measure (the rig loop's end-to-end
+figure is asserted in tests/loop/test_rig_loop.py)."""
+
+from __future__ import annotations
+
+import pytest
+
+from hapctl.loop import plants
+from hapctl.loop.plants import RigPlant
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += dt
+
+
+class Device:
+    def __init__(self) -> None:
+        self.fault: Exception | None = None
+        self.polls = 0
+
+    def busy(self) -> bool:
+        self.polls += 1
+        if self.fault is not None:
+            raise self.fault
+        return True
+
+
+@pytest.fixture
+def clock(monkeypatch: pytest.MonkeyPatch) -> Clock:
+    clk = Clock()
+    monkeypatch.setattr(plants.time, "monotonic", clk.monotonic)
+    monkeypatch.setattr(plants.time, "sleep", clk.sleep)
+    return clk
+
+
+def test_service_polls_the_gantry_at_most_every_service_s(clock: Clock) -> None:
+    gantry = Device()
+    plant = RigPlant(gantry, Device(), Device(), service_s=0.25)
+    for _ in range(10):  # ten training steps of 20 ms
+        clock.t += 0.02
+        plant.service()
+    assert gantry.polls == 0  # 0.20 s: not yet
+    clock.t += 0.06
+    plant.service()
+    plant.service()
+    assert gantry.polls == 1
+    clock.t += 0.3
+    plant.service()
+    assert gantry.polls == 2
+
+
+def test_advance_polls_while_it_waits(clock: Clock) -> None:
+    gantry = Device()
+    plant = RigPlant(gantry, Device(), Device(), service_s=0.25)
+    plant.advance(1.0)
+    assert 3 <= gantry.polls <= 4
+    assert plant.take_gap_max_s() == pytest.approx(0.25, abs=0.03)
+
+
+def test_the_longest_silence_is_measured_and_restarts_when_taken(clock: Clock) -> None:
+    plant = RigPlant(Device(), Device(), Device(), service_s=0.25)
+    clock.t += 0.3
+    plant.service()
+    clock.t += 2.0  # work that never serviced: an entropy map without its tick, say
+    plant.service()
+    clock.t += 0.4
+    plant.service()
+    assert plant.take_gap_max_s() == pytest.approx(2.0)
+    clock.t += 0.1
+    assert plant.take_gap_max_s() == pytest.approx(0.1)  # counts from the last take
+    clock.t += 3.0  # the current silence counts too
+    assert plant.take_gap_max_s() == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("which", ["gantry", "tactile", "poses"])
+def test_a_driver_fault_is_raised_from_service(clock: Clock, which: str) -> None:
+    devices = {"gantry": Device(), "tactile": Device(), "poses": Device()}
+    plant = RigPlant(**devices, service_s=0.25)
+    devices[which].fault = RuntimeError(f"{which} faulted")
+    plant.service()  # not due: the loop's work goes on
+    clock.t += 0.25
+    with pytest.raises(RuntimeError, match=f"{which} faulted"):
+        plant.service()
