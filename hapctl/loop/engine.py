@@ -366,11 +366,7 @@ class Explorer:
                     if now >= t_end + 120.0:
                         raise DataError("the gantry is still executing an episode two minutes "
                                         "after its plan ended")
-                    try:
-                        self.plant.advance(min(cfg.chunk_s, max(t_end - now, 0.1)))
-                    except Exception:  # a driver fault: keep what arrived before it
-                        write_raw(raw, drain(self.plant))
-                        raise
+                    self.plant.advance(min(cfg.chunk_s, max(t_end - now, 0.1)))
                     s = drain(self.plant)
                     write_raw(raw, s)
                     ep.extend(s)
@@ -416,6 +412,12 @@ class Explorer:
                         next_plan = (target_next, self.request_plan(target_next, nxt))
                     self.progress.update(episode=k, path_mm=self.spent_mm, samples=trainer.n_samples,
                                          train_loss=loss, phase="collecting")
+            except Exception:  # a driver fault (from `advance`, or a poll inside the work): keep
+                try:           # what arrived before it
+                    write_raw(raw, drain(self.plant))
+                except Exception as exc:  # the fault itself is what the caller reports
+                    self.store.log(f"the streams after the fault were not saved: {exc!r}")
+                raise
             finally:
                 raw.close()
             t_done = self.plant.now()

@@ -9,7 +9,7 @@ import pytest
 
 from hapctl.cli import main
 from hapctl.loop.run import load_run_config, run_sim
-from hapctl.runs import load
+from hapctl.runs import load, read_raw
 
 TOPICS = ("/gantry/command", "/gantry/status", "/camera/tag", "/biotac/frame")
 
@@ -92,6 +92,36 @@ def test_labels_match_the_truth_on_every_episode(strategy, small_config, tmp_pat
         v_true = np.column_stack([np.interp(tu, t, a) - np.interp(tu - 0.01, t, a) for a in (x, y)]) / 0.01
         v_err = float(np.sqrt(np.mean(np.sum((s["v"][u] - v_true) ** 2, axis=1))))
         assert v_err < 5.0, f"sample velocities {v_err:.1f} mm/s rms off"
+
+
+def test_a_fault_raised_from_a_poll_inside_the_work_keeps_what_arrived(small_config, tmp_path,
+                                                                       monkeypatch) -> None:
+    """On a rig the loop polls its drivers from inside its training steps and maps
+    (`Plant.service`), and a driver fault is raised from there. Such a fault ends the run as one
+    raised from `advance` does: the episodes before it are kept, and the interrupted episode's
+    raw streams hold everything that arrived up to the fault, the streams of the work in
+    progress included."""
+    from hapctl.loop.plants import SimPlant
+
+    out = tmp_path / "run"
+    fault_at: list[float] = []
+
+    def service(self: SimPlant) -> None:  # lockstep, but time passes while the loop works
+        if not fault_at and (out / "metrics.jsonl").exists() and (out / "metrics.jsonl").read_text().strip():
+            self.rig.advance(0.3)  # streams arrive meanwhile, as on a rig
+            fault_at.append(self.now())
+            raise RuntimeError("the gantry faulted")
+
+    monkeypatch.setattr(SimPlant, "service", service)
+    cfg = load_run_config(small_config("active", 1300.0, seed=1))
+    with pytest.raises(RuntimeError, match="the gantry faulted"):
+        run_sim("leaf", cfg, out, quiet=True)
+    run = load(out)
+    assert not run.complete and len(run.episodes) == 1
+    raw, info = read_raw(run.raw_file(1), TOPICS)
+    assert info.closed
+    for topic in TOPICS:  # up to the fault, the 0.3 s that arrived during the work included
+        assert raw[topic]["t_host_s"].max() > fault_at[0] - 0.1, topic
 
 
 @pytest.mark.parametrize("strategy", ["uniform", "random", "raster"])
