@@ -2,7 +2,8 @@
 (same scenes, seeds and budgets, each scored with [loop] test_axes = "xy"; README.md says at
 which commits): the speed floor with the fine KL measure (`fine`), the speed floor alone, the arm
 with neither (`default`: the loop's default before the fine measure), each against the random
-walk, and each change against the arm it changes.
+walk, and each change against the arm it changes; the same ratios on the error above the noise
+floor; and how every strategy's test MSE falls.
 
     python results/speed-floor/compare.py   # from the project's root
 """
@@ -58,6 +59,26 @@ def main() -> None:
                 print(f"| {scene} | {protocol} | {a} / {b} | {', '.join(f'{v:.2f}' for v in q)} | {np.median(q):.2f} |")
 
 
+def above_floor() -> None:
+    """Active / random on the feature cells' error above the noise floor, per seed: (mse -
+    noise_floor) of each, from `explained_features` = (test_var - mse) / (test_var -
+    noise_floor). A seed's test set, and so its test_var and noise_floor, is the same for every
+    strategy, so the ratio is (1 - explained_active) / (1 - explained_random)."""
+    rs = rows()
+    print()
+    print("| scene | protocol | arm | whole error / random, per seed | median | above the floor / random, per seed | median |")
+    print("|---|---|---|---|---|---|---|")
+    for scene, protocol, arm in sorted({k[:3] for k in rs if k[2] != "random"},
+                                       key=lambda k: (k[0], k[1], ARMS.index(k[2]))):
+        seeds = [s for s in (1, 2, 3) if (scene, protocol, arm, s) in rs and (scene, protocol, "random", s) in rs]
+        whole = ratio(rs, scene, protocol, arm, "random", seeds)
+        above = [(1 - float(rs[(scene, protocol, arm, s)]["explained_features"]))
+                 / (1 - float(rs[(scene, protocol, "random", s)]["explained_features"])) for s in seeds]
+        if above:
+            print(f"| {scene} | {protocol} | {arm} | {', '.join(f'{v:.2f}' for v in whole)} | {np.median(whole):.2f} | "
+                  f"{', '.join(f'{v:.2f}' for v in above)} | {np.median(above):.2f} |")
+
+
 def learning() -> None:
     """Every run's last episode's test MSE over its first, the worst over seeds, per strategy
     and scene: the studies of every arm, and of `strategies/` (uniform, epistemic and raster
@@ -78,4 +99,5 @@ def learning() -> None:
 
 if __name__ == "__main__":
     main()
+    above_floor()
     learning()
