@@ -124,9 +124,10 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
                     "plan_solve_s", "n_samples"):
             assert key in m, key
         assert m["train_steps"] > 0
-        # the loop's longest silence towards the gantry's driver while the episode moved: 0.30-0.44 s
-        # measured here (0.25 s polls); before the loop polled between training steps it was
-        # 4.4 s on an idle machine and tripped the 5 s watchdog under CI's load
+        # the loop's longest silence towards the gantry's driver while the episode moved (it polls
+        # every 0.25 s): 0.30-0.44 s in the deploying notebook's run (docs/deploy.md). Before the
+        # loop polled from inside its work, that run went 4.4 s on an idle machine, and over the
+        # 5 s watchdog in CI
         assert 0.2 < m["host_gap_max_s"] < 2.0, m
         smp = ep.samples
         assert len(smp["c"]) >= 0.6 * 100 * m["duration_s"]  # most 100 Hz frames became samples
