@@ -184,8 +184,10 @@ class ClockFit:
 
 
 def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: float = 0.05,
-                     max_drift_ppm: float = 2000.0, min_delay_s: float = 0.0) -> ClockFit:
-    """Fit host = a + b * device as the `quantile` line of the receive times (see module doc)."""
+                     max_drift_ppm: float = 2000.0, min_delay_s: float = 0.0,
+                     fit_drift: bool = True) -> ClockFit:
+    """Fit host = a + b * device as the `quantile` line of the receive times (see module doc);
+    with `fit_drift` False, b = 1 (the offset alone, for a stretch too short to tell a drift)."""
     from scipy.optimize import minimize_scalar
 
     d = np.asarray(t_device_s, dtype=float)
@@ -207,9 +209,11 @@ def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: flo
 
     m = 1e-6 * max_drift_ppm
     lo, hi = 1.0 / (1.0 + m), 1.0 / (1.0 - m)
-    res = minimize_scalar(pinball, bounds=(lo, hi), method="bounded",
-                          options={"xatol": 1e-11, "maxiter": 500})
-    b = float(res.x)
+    b = 1.0
+    if fit_drift:
+        res = minimize_scalar(pinball, bounds=(lo, hi), method="bounded",
+                              options={"xatol": 1e-11, "maxiter": 500})
+        b = float(res.x)
     if abs(1.0 / b - 1.0) > 0.99 * m:
         raise DataError(
             f"tactile clock drift is beyond {max_drift_ppm:g} ppm: device stamps and receive "

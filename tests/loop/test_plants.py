@@ -4,6 +4,7 @@ figure is asserted in tests/loop/test_rig_loop.py)."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hapctl.loop import plants
@@ -89,3 +90,50 @@ def test_a_driver_fault_is_raised_from_service(clock: Clock, which: str) -> None
     clock.t += 0.25
     with pytest.raises(RuntimeError, match=f"{which} faulted"):
         plant.service()
+
+
+def test_a_failed_drift_fit_at_rest_falls_back_to_the_offset_in_real_time(monkeypatch) -> None:
+    """`Explorer.calibrate`: one second at rest cannot tell a crystal's drift, and a host stall
+    in it fails the drift fit. On a rig the loop then takes the clock's offset alone (drift 0;
+    its refits take the drift later), and says so in the run's log; in lockstep the failure is
+    raised. The offset agrees with the full fit's to well under a sample period."""
+    from types import SimpleNamespace
+
+    import hapctl.align
+    from hapctl.align import AlignConfig
+    from hapctl.errors import DataError
+    from hapctl.loop.config import LoopConfig
+    from hapctl.loop.engine import Explorer
+    from hapctl.loop.plants import SimPlant
+    from sim.scenes import load_scene
+
+    fit = hapctl.align.estimate_clocks
+    logs: list[str] = []
+
+    def stalled(tactile=None, config=None, **kw):
+        if tactile is not None:
+            raise DataError("tactile clock drift is beyond 2000 ppm")
+        return fit(config=config, **kw)
+
+    def calibrated(realtime: bool, stall: bool) -> SimpleNamespace:
+        plant = SimPlant.create(load_scene("leaf"), seed=1)
+        plant.realtime = realtime  # the fallback is for real time; the plant is lockstep underneath
+        ex = SimpleNamespace(plant=plant, cfg=LoopConfig(), parts=SimpleNamespace(align_config=AlignConfig()),
+                             store=SimpleNamespace(log=logs.append))
+        ex._offset_only_clock = lambda frames: Explorer._offset_only_clock(ex, frames)
+        with monkeypatch.context() as m:
+            if stall:
+                m.setattr(hapctl.align, "estimate_clocks", stalled)
+            Explorer.calibrate(ex)
+        plant.close()
+        return ex
+
+    full = calibrated(realtime=True, stall=False)
+    fallback = calibrated(realtime=True, stall=True)
+    assert fallback.clocks.tactile_drift_ppm == 0.0 and fallback.clocks.tactile_source == "fit"
+    t = np.array([f.t_device_s for f in full._recent.frames])
+    gap = np.abs(full.clocks.tactile_to_host(t) - fallback.clocks.tactile_to_host(t))
+    assert gap.max() < 1e-3, gap.max()
+    assert len(logs) == 1 and "its offset alone is used" in logs[0]
+    with pytest.raises(DataError, match="beyond 2000 ppm"):
+        calibrated(realtime=False, stall=True)
