@@ -174,6 +174,7 @@ class ServeConfig:
     camera_port: int = 0  # 0: any free port
     control_port: int = 0  # 0: any free port; -1: no control interface
     world_overrides: dict[str, Any] = field(default_factory=dict)  # extra WorldConfig fields
+    truth_path: str = ""  # "": none; else a CSV of every BioTac sample's ground truth (TRUTH_HEADER)
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
@@ -262,6 +263,44 @@ class PtyEndpoint:
         return self.fd if (self.present and self.connected) else None
 
 
+TRUTH_HEADER = ("seq", "t_sim_s", "x_mm", "y_mm", "force_n")
+SEQ_MOD = 2**32
+
+
+class TruthLog:
+    """The ground truth of every BioTac sample the virtual rig makes, as CSV (`TRUTH_HEADER`):
+    the frame's seq as the bridge sends it (mod 2^32), simulated time, where the carriage truly
+    was at the end of the sample's window (scene frame, mm) and the mean normal force. A rig
+    run's samples carry their frame's seq, so their labels can be scored against this
+    (`hapctl diagnose RUN --truth FILE`) as a simulated run's are against `SimPlant.truth()`.
+    Every sample is logged, sent or dropped by a fault; rows are flushed every `flush_s` of
+    wall time, so a reader sees all but the last fraction of a second while the rig serves."""
+
+    def __init__(self, path: str, flush_s: float = 0.2) -> None:
+        try:
+            self._file = open(path, "w", encoding="ascii")  # closed in close()
+        except OSError as exc:
+            raise ServeError(f"truth log: cannot write {path}: {exc.strerror}") from exc
+        self._file.write(",".join(TRUTH_HEADER) + "\n")
+        self.flush_s = flush_s
+        self._flushed = -math.inf
+        self.rows = 0
+
+    def add(self, samples: list[Any], seq_start: int) -> None:
+        self._file.writelines(
+            f"{(seq_start + int(s.seq)) % SEQ_MOD},{s.t_true_s:.6f},{s.x_mm:.5f},{s.y_mm:.5f},{s.force_n:.5f}\n"
+            for s in samples)
+        self.rows += len(samples)
+
+    def flush_every(self, t_wall_s: float) -> None:
+        if t_wall_s - self._flushed >= self.flush_s:
+            self._file.flush()
+            self._flushed = t_wall_s
+
+    def close(self) -> None:
+        self._file.close()
+
+
 class VirtualRig:
     """World + GRBL emulator + bridge + camera server, stepped in real time."""
 
@@ -271,6 +310,7 @@ class VirtualRig:
 
         self.config = cfg = config
         self.on_event = on_event or (lambda event: None)
+        self._truth = TruthLog(cfg.truth_path) if cfg.truth_path else None  # first: a bad path fails fast
         self._CarriageError = CarriageError
         scene = load_scene(cfg.scene)
         self.scene = scene
@@ -399,6 +439,9 @@ class VirtualRig:
                 c.close()
             self._control.close()
             self._control = None
+        if self._truth is not None:
+            self._truth.close()
+            self._truth = None
         self.world.close()
 
     # -- the real-time loop ---------------------------------------------------------------------
@@ -443,6 +486,8 @@ class VirtualRig:
             t_done = t_phys + spent
             self.wall_lead.update(t_done, lost0 + (t_done - start_wall) - (self.world.time_s - start_sim))
             self._io_out()
+            if self._truth is not None:
+                self._truth.flush_every(t_wall)
             if t_wall - win_wall >= window_s:
                 self.rtf = (self.world.time_s - win_sim) / (t_wall - win_wall)
                 self.physics_rtf = self._physics_sim / self._physics_wall if self._physics_wall > 0 else math.inf
@@ -495,6 +540,8 @@ class VirtualRig:
             samples = [replace(s, t_device_s=s.t_device_s + lead) for s in samples]
         for sample in samples:
             self.biotac_port.write(self.bridge.encode(sample))
+        if self._truth is not None and samples:
+            self._truth.add(samples, self.bridge.seq_start)
         if self.config.camera:
             frames = self.world.poll_frames()
             if frames:

@@ -23,6 +23,7 @@ def diagnose(
     test_speed: float = typer.Option(None, "--test-speed", help="With --test-axis (implied): run those rasters at this speed (mm/s) instead of the run's [loop] test_speed_mm_s."),
     converged: bool = typer.Option(False, "--converged", help="Instead, train a fresh model offline to convergence on each run's own samples (the reference ceiling's procedure) and score it beside the run's final model on its test set: what the strategy collected, apart from how well the online trainer used it (minutes per run)."),
     max_steps: int = typer.Option(20_000, "--max-steps", help="With --converged: most optimiser steps of the offline model."),
+    truth: Path = typer.Option(None, "--truth", help="Instead, score a rig run's labels against the virtual rig's ground truth (the CSV of `hapctl sim serve --truth`), per episode: rms, median and 95th percentile distance (mm)."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as JSON on the last line."),
 ) -> None:
     """Per episode of a run, or per scene and arm of a study (medians over seeds): the target's
@@ -38,11 +39,19 @@ def diagnose(
         crossed_test,
         diagnose_run,
         diagnose_study,
+        truth_labels,
     )
 
     if not path.is_dir():
         raise DataError(f"{path}: not a directory")
     study = (path / "results.csv").is_file()
+    if truth is not None:
+        if study or converged or test_axis is not None or test_speed is not None:
+            raise DataError("--truth scores one rig run's labels: give a run directory, without --converged, --test-axis or --test-speed")
+        rows = truth_labels(path, truth)
+        _print(rows, ("episode", "samples"), [(k, k) for k in ("found_share", "label_error_rms_mm",
+                                                              "label_error_median_mm", "label_error_p95_mm")], json_out)
+        return
     arm_keys = ("scene", "protocol", "arm")
     if converged:
         if test_axis is not None or test_speed is not None:

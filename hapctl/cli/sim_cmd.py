@@ -23,6 +23,7 @@ def serve(
     boot_s: float = typer.Option(0.5, "--boot-s", help="Port open (DTR reset) to GRBL banner, seconds."),
     camera_port: int = typer.Option(0, "--camera-port", help="TCP port of the camera stream (0: any free port)."),
     control_port: int = typer.Option(0, "--control-port", help="TCP port of the control interface (0: any; -1: none)."),
+    truth: Path = typer.Option(None, "--truth", help="Write every BioTac sample's ground truth (frame seq, simulated time, carriage x, y in mm, force) to this CSV, to score a rig run's labels with `hapctl diagnose RUN --truth FILE`."),
 ) -> None:
     """Serve a virtual rig: GRBL gantry and BioTac bridge on pseudo-terminals, camera on TCP.
 
@@ -41,7 +42,7 @@ def serve(
         config = ServeConfig(
             scene=scene, seed=seed, faults=tuple(parse_fault(f) for f in fault), camera=camera,
             homing_lock=homing_lock, machine_origin=machine_origin, biotac_extras=biotac_extras, boot_s=boot_s,
-            camera_port=camera_port, control_port=control_port,
+            camera_port=camera_port, control_port=control_port, truth_path=str(truth) if truth else "",
         )
     except (ValueError, TypeError) as exc:
         raise ConfigError(str(exc)) from exc

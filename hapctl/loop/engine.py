@@ -589,21 +589,32 @@ def label_error_rms_mm(samples: dict[str, np.ndarray], frames: list[Any]) -> flo
     A simulated frame carries where the carriage truly was at the end of its sample window
     (`x_mm`, `y_mm`); a sample's position is that of its last reading (`seq`), so this measures
     the whole chain of alignment: clocks, latencies and fusion."""
-    u = samples["usable"]
-    if not np.any(u) or "seq" not in samples or not frames or not hasattr(frames[0], "x_mm"):
+    if "seq" not in samples or not frames or not hasattr(frames[0], "x_mm"):
         return math.nan
     seq = np.array([f.seq for f in frames])
+    truth = np.array([(f.x_mm, f.y_mm) for f in frames])
+    d = label_distances_mm(samples, seq, truth)
+    return float(np.sqrt(np.mean(d**2))) if len(d) else math.nan
+
+
+def label_distances_mm(samples: dict[str, np.ndarray], seq: np.ndarray, truth_xy: np.ndarray,
+                       modulo: int | None = None) -> np.ndarray:
+    """The distance (mm) of each usable sample's position from the truth of its last reading,
+    for the samples whose `seq` is among the truth's (`seq`, (n, 2) `truth_xy`); with `modulo`
+    the seqs are compared modulo it (a bridge frame's seq wraps at 2^32, the decoder's runs on)."""
+    u = np.asarray(samples["usable"], bool)
+    if not np.any(u) or len(seq) == 0:
+        return np.zeros(0)
+    seq = np.asarray(seq, np.int64)
+    want = np.asarray(samples["seq"], np.int64)[u]
+    if modulo is not None:
+        seq, want = seq % modulo, want % modulo
     order = np.argsort(seq, kind="stable")
     seq = seq[order]
-    want = samples["seq"][u]
     i = np.searchsorted(seq, want)
     found = (i < len(seq)) & (seq[np.minimum(i, len(seq) - 1)] == want)
-    if not np.any(found):
-        return math.nan
-    j = order[i[found]]
-    truth = np.array([(frames[k].x_mm, frames[k].y_mm) for k in j])
-    err = samples["c"][u][found] - truth
-    return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+    err = np.asarray(samples["c"], float)[u][found] - np.asarray(truth_xy, float)[order[i[found]]]
+    return np.hypot(err[:, 0], err[:, 1])
 
 
 def _checkpoint_bytes(trainer: Any) -> bytes:

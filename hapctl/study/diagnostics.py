@@ -21,6 +21,9 @@ Two figures score a run's final model again, on data the loop did not score it o
 same unit, cached like the loop's), and `converged_test` beside a fresh model trained offline
 to convergence on the run's own samples: the data a strategy collected, apart from how well
 the online trainer used it (docs/science.md §8-§9).
+
+`truth_labels` scores a rig run's labels against the virtual rig's ground truth
+(`hapctl sim serve --truth FILE`), matched by the BioTac frame's seq.
 """
 
 from __future__ import annotations
@@ -273,6 +276,65 @@ def _final(path: str | Path) -> tuple[Any, Any, Any, Any, Any]:
     model = model_from_checkpoint(last.checkpoint or b"", f"{p} episode {last.index}")
     tare = Tare.from_mapping(last.alignment["tare"])
     return run, load_scene(source.removeprefix("builtin:")), run_config_from_mapping(run.config), model, tare
+
+
+TRUTH_COLUMNS = ("seq", "t_sim_s", "x_mm", "y_mm", "force_n")  # sim.serve.TRUTH_HEADER
+
+
+def read_truth(path: str | Path) -> dict[str, np.ndarray]:
+    """The virtual rig's truth log (`hapctl sim serve --truth`): one array per column."""
+    p = Path(path)
+    try:
+        with open(p, encoding="ascii") as f:
+            header = f.readline().strip().split(",")
+            if tuple(header) != TRUTH_COLUMNS:
+                raise DataError(f"{p}: not a truth log of hapctl sim serve (its header is {','.join(header)!r})")
+            rows = [line for line in f if line.endswith("\n")]  # a last line being written is left out
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"{p}: cannot read the truth log: {exc}") from exc
+    try:
+        data = np.loadtxt(io.StringIO("".join(rows)), delimiter=",", ndmin=2) if rows else np.zeros((0, 5))
+    except ValueError as exc:
+        raise DataError(f"{p}: a row of the truth log is not {len(TRUTH_COLUMNS)} numbers ({exc})") from exc
+    if data.shape[1] != len(TRUTH_COLUMNS):
+        raise DataError(f"{p}: rows of {data.shape[1]} numbers, expected {len(TRUTH_COLUMNS)}")
+    out = {name: data[:, k] for k, name in enumerate(TRUTH_COLUMNS)}
+    out["seq"] = out["seq"].astype(np.int64)
+    return out
+
+
+def truth_labels(path: str | Path, truth: str | Path) -> list[dict[str, Any]]:
+    """Per episode of the run at `path` (a rig run against the virtual rig), how far its usable
+    samples' positions lie from where the carriage truly was at their last reading: rms, median
+    and 95th percentile (mm), and the share of the samples found in the truth log. The labels
+    and the truth are both in the scene frame, so this includes the camera calibration's error."""
+    from hapctl.loop.engine import label_distances_mm
+    from hapctl.runs import load
+
+    p = Path(path)
+    run = load(p / "store" if (p / "store" / "run.toml").is_file() else p)
+    if not run.episodes:
+        raise DataError(f"{p}: no complete episode")
+    t = read_truth(truth)
+    if len(t["seq"]) == 0:
+        raise DataError(f"{truth}: the truth log has no rows")
+    xy = np.column_stack([t["x_mm"], t["y_mm"]])
+    rows = []
+    for ep in run.episodes:
+        smp = ep.samples
+        n = int(np.count_nonzero(smp["usable"]))
+        d = label_distances_mm(smp, t["seq"], xy, modulo=2**32)
+        row: dict[str, Any] = {"episode": ep.index, "samples": n,
+                               "found_share": len(d) / n if n else math.nan}
+        if len(d):
+            row.update(label_error_rms_mm=float(np.sqrt(np.mean(d**2))), label_error_median_mm=float(np.median(d)),
+                       label_error_p95_mm=float(np.percentile(d, 95)))
+        else:
+            row.update(label_error_rms_mm=math.nan, label_error_median_mm=math.nan, label_error_p95_mm=math.nan)
+        rows.append(row)
+    if all(r["found_share"] == 0 or r["found_share"] != r["found_share"] for r in rows):
+        raise DataError(f"{truth}: none of the run's samples is in the truth log (another rig's, or another run's?)")
+    return rows
 
 
 def _feature_mse(model: Any, tare: Any, ts: Any) -> float:

@@ -546,6 +546,66 @@ def test_faults_through_the_control_interface(vrig: VirtualRigClient) -> None:
     assert vrig.control("fault nonsense")["ok"] is False
 
 
+def test_truth_log_holds_every_frame_with_where_the_carriage_was(tmp_path) -> None:
+    """`--truth`: one row per BioTac sample, keyed by the seq its frame carries, with the
+    carriage's true position; a 20 mm jog shows in the rows as it happens in the world."""
+    import threading
+
+    from hapctl.study.diagnostics import read_truth
+    from sim.serve import TRUTH_HEADER, ServeConfig, VirtualRig
+
+    path = tmp_path / "truth.csv"
+    rig = VirtualRig(ServeConfig(scene="acrylic_shapes", camera=False, control_port=-1, homing_lock=False,
+                                 boot_s=0.0, truth_path=str(path)))
+    x0, y0 = rig.world.carriage_mm()
+    got: list[int] = []
+    done = threading.Event()
+
+    def read() -> None:
+        fd = os.open(rig.biotac_port.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        buf = b""
+        try:
+            while not done.is_set():
+                if select.select([fd], [], [], 0.05)[0]:
+                    buf += os.read(fd, 4096)
+                    frames, _, buf = decode_bridge(buf)
+                    got.extend(f[0] for f in frames)
+        finally:
+            os.close(fd)
+
+    reader = threading.Thread(target=read, daemon=True)
+    try:
+        reader.start()
+        time.sleep(0.2)
+        rig.grbl.receive(b"$J=G91 X20 F2400\n")  # 40 mm/s: half a second and the ramps
+        threading.Timer(1.5, rig.stop).start()
+        rig.serve_forever(install_signals=False, rtf_window_s=0.5)
+        x1, y1 = rig.world.carriage_mm()
+    finally:
+        done.set()
+        reader.join(2)
+        rig.close()
+    assert path.read_text().splitlines()[0] == ",".join(TRUTH_HEADER)
+    t = read_truth(path)
+    n = len(t["seq"])
+    assert n > 100 and np.all(np.diff(t["seq"]) == 1)  # every sample, sent or not
+    assert np.allclose(np.diff(t["t_sim_s"]), 0.01, atol=1e-6)  # 100 Hz of simulated time
+    assert len(got) > 50 and set(got) <= set(t["seq"].tolist())  # every frame has its row
+    # the jog begins with the first step: 0.025 mm at 500 mm/s^2 by the end of the first window
+    assert t["x_mm"][0] == pytest.approx(x0 + 0.025, abs=1e-3) and t["y_mm"][0] == pytest.approx(y0, abs=1e-3)
+    assert x1 == pytest.approx(x0 + 20.0, abs=0.05)  # the jog ended inside the served time
+    assert t["x_mm"][-1] == pytest.approx(x1, abs=1e-3) and np.all(np.abs(t["y_mm"] - y0) < 1e-3)
+    assert np.all(np.diff(t["x_mm"]) >= -1e-6) and np.max(np.diff(t["x_mm"])) == pytest.approx(0.4, abs=0.01)
+
+
+def test_truth_log_bad_path_is_one_line_error(tmp_path, capsys) -> None:
+    from hapctl.cli import main
+
+    assert main(["sim", "serve", "--scene", "leaf", "--truth", str(tmp_path / "no" / "dir" / "t.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "truth log" in err
+
+
 def test_bad_options_are_one_line_errors(capsys) -> None:
     from hapctl.cli import main
 

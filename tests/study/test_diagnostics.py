@@ -191,3 +191,76 @@ def test_cli_refuses_bad_options_with_one_message(tmp_path: Path, capsys, argv, 
     assert main(["diagnose", str(run), *argv]) == 2
     err = capsys.readouterr().err
     assert match in err and "Traceback" not in err
+
+
+def truth_run(path: Path, seq0: int) -> Path:
+    """Two episodes of 100 samples whose seqs run on from `seq0` (as a decoder unwraps them)."""
+    rng = np.random.default_rng(3)
+    scene = {"features": np.zeros((200, 200), bool), "height_mm": np.zeros((200, 200))}
+    meta = {"name": "synthetic", "cell_mm": 0.5, "origin_mm": [0.0, 0.0], "workspace_mm": list(EXTENT)}
+    tr = small_trainer()
+    t = np.linspace(0, 1, 11)
+    plan = {"t_s": t, "x_mm": 5 + t, "y_mm": 5 + t, "vx_mm_s": np.ones(11), "vy_mm_s": np.ones(11)}
+    with RunStore.create(path, {"loop": {"strategy": "random"}}, scene, meta, strategy="random", seed=1,
+                         scene_name="synthetic") as store:
+        for k in range(2):
+            s = samples(rng, 0, 100, n=100)
+            s["seq"] = np.arange(seq0 + 100 * k, seq0 + 100 * (k + 1), dtype=np.int64)
+            s["usable"][7] = False
+            s["c"][7] = (500.0, 500.0)  # an unusable sample's position is not scored
+            store.save_episode(k, plan=plan, target=np.ones((10, 10)), entropy=np.ones((10, 10)), samples=s,
+                               checkpoint=checkpoint(tr), alignment={}, metrics={"episode": k},
+                               grid_extent_mm=EXTENT)
+    return path
+
+
+def test_truth_labels_known_answers(tmp_path: Path) -> None:
+    """Labels against a truth log matched by the frame's seq (wrapped at 2^32 in the log, run on
+    in the samples): truth 0.5 mm off every label in episode 0, and in episode 1 0.5 mm off for
+    half of the samples, 1.5 mm for the other half, a fifth of them missing from the log."""
+    from hapctl.runs import load
+
+    seq0 = 2**32 - 50  # the bridge's seq wraps inside episode 0
+    run_dir = truth_run(tmp_path / "run", seq0)
+    eps = load(run_dir).episodes
+    rows = ["seq,t_sim_s,x_mm,y_mm,force_n"]
+    for ep in eps:
+        s = ep.samples
+        for j, (q, (x, y)) in enumerate(zip(s["seq"], s["c"], strict=True)):
+            if ep.index == 1 and j >= 80:
+                continue  # not in the log
+            off = 0.5 if ep.index == 0 or j % 2 == 0 else 1.5
+            rows.append(f"{q % 2**32},{0.01 * j:.2f},{x + 0.6 * off:.6f},{y - 0.8 * off:.6f},1.0")
+    truth = tmp_path / "truth.csv"
+    truth.write_text("\n".join(rows) + "\n" + "123,0.5")  # a last row still being written
+    got = dg.truth_labels(run_dir, truth)
+    assert [r["episode"] for r in got] == [0, 1] and [r["samples"] for r in got] == [99, 99]
+    assert got[0]["found_share"] == 1.0
+    assert got[0]["label_error_rms_mm"] == pytest.approx(0.5, abs=1e-5)
+    assert got[0]["label_error_median_mm"] == pytest.approx(0.5, abs=1e-5)
+    assert got[1]["found_share"] == pytest.approx(79 / 99)  # 80 in the log, one of them unusable
+    n_near = sum(1 for j in range(80) if j % 2 == 0 and j != 7)
+    n_far = 79 - n_near
+    assert got[1]["label_error_rms_mm"] == pytest.approx(math.sqrt((n_near * 0.25 + n_far * 2.25) / 79), abs=1e-5)
+    assert got[1]["label_error_p95_mm"] == pytest.approx(1.5, abs=1e-5)
+    assert main(["diagnose", str(run_dir), "--truth", str(truth), "--json"]) == 0
+
+
+def test_truth_labels_bad_input(tmp_path: Path, capsys) -> None:
+    run_dir = truth_run(tmp_path / "run", 0)
+    other = tmp_path / "other.csv"
+    other.write_text("seq,t_sim_s,x_mm,y_mm,force_n\n900000,0.0,1.0,1.0,1.0\n")
+    with pytest.raises(DataError, match="none of the run's samples"):
+        dg.truth_labels(run_dir, other)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y\n0,1,2\n")
+    with pytest.raises(DataError, match="not a truth log"):
+        dg.read_truth(bad)
+    broken = tmp_path / "broken.csv"
+    broken.write_text("seq,t_sim_s,x_mm,y_mm,force_n\n1,0.0,abc,1.0,1.0\n")
+    with pytest.raises(DataError, match="not 5 numbers"):
+        dg.read_truth(broken)
+    assert main(["diagnose", str(run_dir), "--truth", str(tmp_path / "missing.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot read the truth log" in err
+    assert main(["diagnose", str(run_dir), "--truth", str(other), "--converged"]) == 2
