@@ -21,6 +21,10 @@ HAPCTL = Path(sys.executable).parent / "hapctl"
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 WORKSPACE = (7.5, 7.5, 137.5, 137.5)  # the leaf scene's reachable workspace (the virtual travel)
 DRIVER_WORKSPACE = (7.55, 7.55, 137.45, 137.45)  # the driver's: 0.05 mm inside the soft limits
+# the labels' rms distance from the virtual rig's truth, per episode: measured 0.12-0.38 mm on an
+# idle machine and with both cores busy besides, 1.84 mm once while torch jobs shared the
+# machine (the stream stalled: tracking 2.8 mm). Labels 120 ms off at this speed are ~8 mm off
+LABEL_RMS_MM = 3.0
 
 SHORT = """
 [loop]
@@ -68,8 +72,15 @@ stream_watchdog_s = 1.5
 
 
 @pytest.fixture(scope="module")
-def serve_args() -> tuple[str, ...]:
-    return ("--scene", "leaf", "--seed", "5")  # with the homing lock: every port open needs $H
+def truth_log(tmp_path_factory) -> Path:
+    """Where the virtual rig logs every BioTac sample's ground truth (`--truth`)."""
+    return tmp_path_factory.mktemp("truth") / "truth.csv"
+
+
+@pytest.fixture(scope="module")
+def serve_args(truth_log: Path) -> tuple[str, ...]:
+    # with the homing lock: every port open needs $H
+    return ("--scene", "leaf", "--seed", "5", "--truth", str(truth_log))
 
 
 @pytest.fixture(scope="module")
@@ -92,8 +103,9 @@ def rig_run(*args: str, timeout_s: float = 150.0) -> subprocess.CompletedProcess
 
 @pytest.mark.slow
 @pytest.mark.pty
-def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
+def test_two_episodes_on_the_virtual_rig(serve, calibrated, truth_log) -> None:
     from hapctl.runs import load
+    from hapctl.study.diagnostics import truth_labels
 
     cfg = write_rig_toml(calibrated / "rig.toml", serve, budget_mm=650.0)
     run_dir = calibrated / "run"
@@ -160,6 +172,13 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
         sy = np.interp(t, st_t, st_y)
         d = np.hypot(c[:, 0] - sx, c[:, 1] - sy)
         assert np.median(d) < 3.0 and np.percentile(d, 95) < 8.0, (np.median(d), np.percentile(d, 95))
+    # the labels against the virtual rig's ground truth, matched by frame seq (`--truth`): the
+    # whole real-time chain (clock fits, latencies, fusion, the camera calibration)
+    time.sleep(0.5)  # the log is flushed every 0.2 s
+    labels = truth_labels(run_dir, truth_log)
+    for r in labels:
+        assert r["found_share"] > 0.99, r
+        assert r["label_error_rms_mm"] < LABEL_RMS_MM, labels
     # the first plan was not cut by the budget: it ends at rest (the driver starts paths from rest)
     p0 = run.episodes[0].plan
     assert np.hypot(p0["vx_mm_s"][-1], p0["vy_mm_s"][-1]) < 1e-6
@@ -172,7 +191,8 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated) -> None:
     # issue's 1.5 mm bar is `rig follow`'s (tests/rig/test_virtual_rig.py, docs/deploy.md).
     assert s["tracking_rms_mm"] is not None and s["tracking_rms_mm"] < 3.0, s
     print(f"rig run: {wall:.1f} s wall, duty cycle {s['duty_cycle']:.3f}, paths {s['path_mm_by_episode']}, "
-          f"tracking {s['tracking_rms_mm']:.2f} mm at {s['delay_s']:.3f} s")
+          f"tracking {s['tracking_rms_mm']:.2f} mm at {s['delay_s']:.3f} s, label error against the truth "
+          f"{[round(r['label_error_rms_mm'], 2) for r in labels]} mm rms")
 
 
 @pytest.mark.slow

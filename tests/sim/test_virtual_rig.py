@@ -593,7 +593,7 @@ def test_truth_log_holds_every_frame_with_where_the_carriage_was(tmp_path) -> No
     assert len(got) > 50 and set(got) <= set(t["seq"].tolist())  # every frame has its row
     # the jog begins with the first step: 0.025 mm at 500 mm/s^2 by the end of the first window
     assert t["x_mm"][0] == pytest.approx(x0 + 0.025, abs=1e-3) and t["y_mm"][0] == pytest.approx(y0, abs=1e-3)
-    assert x1 == pytest.approx(x0 + 20.0, abs=0.05)  # the jog ended inside the served time
+    assert x1 == pytest.approx(x0 + 20.0, abs=0.05) and y1 == pytest.approx(y0, abs=1e-6)  # the jog ended in time
     assert t["x_mm"][-1] == pytest.approx(x1, abs=1e-3) and np.all(np.abs(t["y_mm"] - y0) < 1e-3)
     assert np.all(np.diff(t["x_mm"]) >= -1e-6) and np.max(np.diff(t["x_mm"])) == pytest.approx(0.4, abs=0.01)
 
