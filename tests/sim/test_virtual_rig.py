@@ -54,6 +54,36 @@ def decode_bridge(data: bytes) -> tuple[list[tuple[int, int, tuple[int, ...]]], 
         i = j + n
 
 
+class BridgeTap:
+    """Reads an in-process virtual rig's BioTac pty in a thread: (receive time, seq, t_device_us)
+    of every frame, until `stop()`."""
+
+    def __init__(self, path: str) -> None:
+        import threading
+
+        self.frames: list[tuple[float, int, int]] = []
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._read, args=(path,), daemon=True)
+        self._thread.start()
+
+    def _read(self, path: str) -> None:
+        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        buf = b""
+        try:
+            while not self._done.is_set():
+                if select.select([fd], [], [], 0.05)[0]:
+                    t = time.monotonic()
+                    buf += os.read(fd, 4096)
+                    frames, _, buf = decode_bridge(buf)
+                    self.frames.extend((t, f[0], f[1]) for f in frames)
+        finally:
+            os.close(fd)
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join(2)
+
+
 # ------------------------------------------------------------------------------------------------
 # the pieces, without a running rig
 
@@ -197,22 +227,6 @@ def test_bridge_clock_keeps_wall_time_when_the_physics_falls_behind() -> None:
     from sim.serve import ServeConfig, VirtualRig
 
     rig = VirtualRig(ServeConfig(scene="acrylic_shapes", camera=False, control_port=-1))
-    got: list[tuple[float, int]] = []
-    done = threading.Event()
-
-    def read() -> None:
-        fd = os.open(rig.biotac_port.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        buf = b""
-        try:
-            while not done.is_set():
-                if select.select([fd], [], [], 0.05)[0]:
-                    t = time.monotonic()
-                    buf += os.read(fd, 4096)
-                    frames, _, buf = decode_bridge(buf)
-                    got.extend((t, f[1]) for f in frames)
-        finally:
-            os.close(fd)
-
     step = rig.world.step
 
     def slow_step(x: float, y: float) -> None:
@@ -220,16 +234,15 @@ def test_bridge_clock_keeps_wall_time_when_the_physics_falls_behind() -> None:
         step(x, y)
 
     rig.world.step = slow_step  # type: ignore[method-assign]
-    reader = threading.Thread(target=read, daemon=True)
+    tap = BridgeTap(rig.biotac_port.path)
     try:
-        reader.start()
         time.sleep(0.2)
         threading.Timer(3.0, rig.stop).start()
         rig.serve_forever(install_signals=False, rtf_window_s=0.5)
     finally:
-        done.set()
-        reader.join(2)
+        tap.stop()
         rig.close()
+    got = [(t, t_us) for t, _, t_us in tap.frames]
     assert rig.rtf < 0.5
     t_recv = np.array([g[0] for g in got])
     stamp = 1e-6 * np.array([g[1] for g in got])
@@ -558,33 +571,17 @@ def test_truth_log_holds_every_frame_with_where_the_carriage_was(tmp_path) -> No
     rig = VirtualRig(ServeConfig(scene="acrylic_shapes", camera=False, control_port=-1, homing_lock=False,
                                  boot_s=0.0, truth_path=str(path)))
     x0, y0 = rig.world.carriage_mm()
-    got: list[int] = []
-    done = threading.Event()
-
-    def read() -> None:
-        fd = os.open(rig.biotac_port.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        buf = b""
-        try:
-            while not done.is_set():
-                if select.select([fd], [], [], 0.05)[0]:
-                    buf += os.read(fd, 4096)
-                    frames, _, buf = decode_bridge(buf)
-                    got.extend(f[0] for f in frames)
-        finally:
-            os.close(fd)
-
-    reader = threading.Thread(target=read, daemon=True)
+    tap = BridgeTap(rig.biotac_port.path)
     try:
-        reader.start()
         time.sleep(0.2)
         rig.grbl.receive(b"$J=G91 X20 F2400\n")  # 40 mm/s: half a second and the ramps
         threading.Timer(1.5, rig.stop).start()
         rig.serve_forever(install_signals=False, rtf_window_s=0.5)
         x1, y1 = rig.world.carriage_mm()
     finally:
-        done.set()
-        reader.join(2)
+        tap.stop()
         rig.close()
+    got = [seq for _, seq, _ in tap.frames]
     assert path.read_text().splitlines()[0] == ",".join(TRUTH_HEADER)
     t = read_truth(path)
     n = len(t["seq"])
