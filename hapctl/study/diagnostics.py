@@ -332,7 +332,7 @@ def truth_labels(path: str | Path, truth: str | Path) -> list[dict[str, Any]]:
         else:
             row.update(label_error_rms_mm=math.nan, label_error_median_mm=math.nan, label_error_p95_mm=math.nan)
         rows.append(row)
-    if all(r["found_share"] == 0 or r["found_share"] != r["found_share"] for r in rows):
+    if not any(r["found_share"] > 0 for r in rows):  # NaN (no usable sample) is not > 0
         raise DataError(f"{truth}: none of the run's samples is in the truth log (another rig's, or another run's?)")
     return rows
 
