@@ -235,11 +235,12 @@ def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: flo
 
 def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any] | None = None,
                     tags: Iterable[Any] | None = None, tactile: Iterable[Any] | None = None,
-                    config: AlignConfig | None = None) -> ClockEstimates:
+                    config: AlignConfig | None = None, fit_drift: bool = True) -> ClockEstimates:
     """Estimate the camera latency, the status lag and the BioTac clock of one run.
 
     Any stream may be empty or None; what cannot be estimated gets the nominal value from
-    `config` (latencies) or stays nan (tactile clock), with the reason in `warnings`."""
+    `config` (latencies) or stays nan (tactile clock), with the reason in `warnings`. With
+    `fit_drift` False the BioTac clock's offset alone is fitted, its drift 0 (`fit_device_clock`)."""
     cfg = config or AlignConfig()
     cmd = commands if isinstance(commands, streams.CommandColumns) \
         else streams.command_columns(commands)
@@ -299,7 +300,7 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
     kw: dict[str, Any] = {}
     if len(tac) >= 10:
         cf = fit_device_clock(tac.t_device_s, tac.t_host_s, cfg.tactile_quantile,
-                              cfg.max_drift_ppm, cfg.tactile_min_delay_s)
+                              cfg.max_drift_ppm, cfg.tactile_min_delay_s, fit_drift=fit_drift)
         kw = dict(tactile_offset_s=cf.offset_s, tactile_drift_ppm=cf.drift_ppm,
                   tactile_ref_host_s=cf.ref_host_s, tactile_source="fit",
                   tactile_delay_median_s=cf.delay_median_s, tactile_frames=len(tac))

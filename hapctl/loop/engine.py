@@ -184,28 +184,13 @@ class Explorer:
         except DataError as exc:
             if not self.plant.realtime:
                 raise
-            self.clocks = self._offset_only_clock(s.frames)
+            # One second cannot resolve a crystal's drift (a few ppm: microseconds), and a host
+            # stall within it fails the drift fit (on the virtual rig, a starved machine's device
+            # stamps wobble by milliseconds); the loop's refits over the run's frames take the drift
+            self.clocks = estimate_clocks(tactile=s.frames, config=self.parts.align_config, fit_drift=False)
             self.store.log(f"the BioTac clock's drift could not be fitted on {rest_s:g} s at rest "
                            f"({exc}); its offset alone is used until the loop's refits take it")
         self._recent = s
-
-    def _offset_only_clock(self, frames: list[Any]) -> Any:
-        """The BioTac clock's offset with no drift, from a stretch at rest. One second cannot
-        resolve a crystal's drift (a few ppm: microseconds), and a host stall within it fails
-        the drift fit (on the virtual rig, a starved machine's device stamps wobble by
-        milliseconds); the loop's refits over the run's frames take the drift when they can."""
-        from dataclasses import replace
-
-        from hapctl.align import estimate_clocks
-        from hapctl.align.clocks import fit_device_clock
-
-        cfg = self.parts.align_config
-        fit = fit_device_clock(np.array([f.t_device_s for f in frames]), np.array([f.t_host_s for f in frames]),
-                               cfg.tactile_quantile, cfg.max_drift_ppm, cfg.tactile_min_delay_s,
-                               fit_drift=False)
-        return replace(estimate_clocks(config=cfg), tactile_offset_s=fit.offset_s, tactile_drift_ppm=0.0,
-                       tactile_ref_host_s=fit.ref_host_s, tactile_source="fit",
-                       tactile_delay_median_s=fit.delay_median_s, tactile_frames=len(frames))
 
     # -- planning -------------------------------------------------------------------------
     @property

@@ -110,17 +110,16 @@ def test_a_failed_drift_fit_at_rest_falls_back_to_the_offset_in_real_time(monkey
     fit = hapctl.align.estimate_clocks
     logs: list[str] = []
 
-    def stalled(tactile=None, config=None, **kw):
-        if tactile is not None:
+    def stalled(tactile=None, config=None, fit_drift=True, **kw):
+        if tactile is not None and fit_drift:
             raise DataError("tactile clock drift is beyond 2000 ppm")
-        return fit(config=config, **kw)
+        return fit(tactile=tactile, config=config, fit_drift=fit_drift, **kw)
 
     def calibrated(realtime: bool, stall: bool) -> SimpleNamespace:
         plant = SimPlant.create(load_scene("leaf"), seed=1)
         plant.realtime = realtime  # the fallback is for real time; the plant is lockstep underneath
         ex = SimpleNamespace(plant=plant, cfg=LoopConfig(), parts=SimpleNamespace(align_config=AlignConfig()),
                              store=SimpleNamespace(log=logs.append))
-        ex._offset_only_clock = lambda frames: Explorer._offset_only_clock(ex, frames)
         with monkeypatch.context() as m:
             if stall:
                 m.setattr(hapctl.align, "estimate_clocks", stalled)
