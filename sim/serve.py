@@ -284,13 +284,11 @@ class TruthLog:
         self._file.write(",".join(TRUTH_HEADER) + "\n")
         self.flush_s = flush_s
         self._flushed = -math.inf
-        self.rows = 0
 
     def add(self, samples: list[Any], seq_start: int) -> None:
         self._file.writelines(
             f"{(seq_start + int(s.seq)) % SEQ_MOD},{s.t_true_s:.6f},{s.x_mm:.5f},{s.y_mm:.5f},{s.force_n:.5f}\n"
             for s in samples)
-        self.rows += len(samples)
 
     def flush_every(self, t_wall_s: float) -> None:
         if t_wall_s - self._flushed >= self.flush_s:
