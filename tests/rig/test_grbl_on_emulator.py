@@ -357,7 +357,7 @@ def _lissajous(duration_s: float = 12.0) -> tuple[np.ndarray, np.ndarray, np.nda
 
 @pytest.mark.slow
 def test_the_pace_keeper_holds_the_delay_constant_near_full_limits() -> None:
-    rms = {}
+    rms, stats = {}, {}
     for keep in (False, True):
         emu = EmulatedGrbl(settings={**PROJECT_SETTINGS, 25: 6000.0, 24: 600.0}, start_mm=(72.5, 72.5))
         g = open_driver(emu, keep_pace=keep)
@@ -369,7 +369,9 @@ def test_the_pace_keeper_holds_the_delay_constant_near_full_limits() -> None:
             tr = g.last_tracking
             assert tr is not None and tr.n_reports > 0.8 * tr.duration_s * g.config.follow_poll_hz
             rms[keep] = tr.rms_at_lag_mm
+            stats[keep] = tr.as_dict()
         finally:
             g.close()
             emu.stop()
-    assert rms[True] <= 1.5 and rms[True] < 0.7 * rms[False], rms  # measured 1.2 against 2.8 mm
+    # measured 1.2 against 2.8 mm; the message has both runs' tracking (lag, reports, maximum)
+    assert rms[True] <= 1.5 and rms[True] < 0.7 * rms[False], stats
