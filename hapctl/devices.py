@@ -1,7 +1,8 @@
 """Device interfaces: what the loop needs of a gantry, a tactile sensor and a pose source.
 
 `sim` (the PyBullet world) and `rig` (the physical drivers) satisfy these protocols structurally,
-without importing hapctl. Records are plain objects with the attributes below; every record
+without importing hapctl. Records are plain objects with the attributes below (read-only: frozen
+dataclasses and named tuples satisfy them as well as plain classes); every record
 carries the host's monotonic receive (or send) time `t_host_s` and, where the device has one, the
 time of the device's own clock `t_device_s`. Device clocks have offset and drift: nothing here
 assumes they agree with the host (hapctl.align estimates both).
@@ -32,48 +33,72 @@ COUNTS_MAX = 4095  # 12-bit ADC
 class GantryCommand(Protocol):
     """One motion command as sent: a jog segment or a setpoint towards (x_mm, y_mm)."""
 
-    t_host_s: float  # host time the command was sent
-    t_due_s: float  # host time the plan meant the machine to reach the target
-    x_mm: float
-    y_mm: float
-    feed_mm_min: float
+    @property
+    def t_host_s(self) -> float: ...  # host time the command was sent
+    @property
+    def t_due_s(self) -> float: ...  # host time the plan meant the machine to reach the target
+    @property
+    def x_mm(self) -> float: ...
+    @property
+    def y_mm(self) -> float: ...
+    @property
+    def feed_mm_min(self) -> float: ...
 
 
 class GantryStatus(Protocol):
     """One status report (GRBL `?` reply, or the simulator's equivalent)."""
 
-    t_host_s: float  # host receive time
-    state: str  # "Idle", "Jog", "Run", "Hold", "Alarm", ...
-    x_mm: float  # machine position mapped to the scene frame
-    y_mm: float
-    z_mm: float
-    feed_mm_min: float
+    @property
+    def t_host_s(self) -> float: ...  # host receive time
+    @property
+    def state(self) -> str: ...  # "Idle", "Jog", "Run", "Hold", "Alarm", ...
+    @property
+    def x_mm(self) -> float: ...  # machine position mapped to the scene frame
+    @property
+    def y_mm(self) -> float: ...
+    @property
+    def z_mm(self) -> float: ...
+    @property
+    def feed_mm_min(self) -> float: ...
 
 
 class TactileFrame(Protocol):
     """One BioTac sample: 19 electrode impedances in 12-bit counts."""
 
-    seq: int  # device sequence number (wraps are unwrapped by the reader)
-    t_device_s: float  # the device's own clock
-    t_host_s: float  # host receive time
-    counts: np.ndarray  # shape (19,), integer counts in 0..4095
+    @property
+    def seq(self) -> int: ...  # device sequence number (wraps are unwrapped by the reader)
+    @property
+    def t_device_s(self) -> float: ...  # the device's own clock
+    @property
+    def t_host_s(self) -> float: ...  # host receive time
+    @property
+    def counts(self) -> np.ndarray: ...  # shape (19,), integer counts in 0..4095
 
 
 class TagObservation(Protocol):
     """The carriage tag's position on the bed, from one camera frame."""
 
-    t_host_s: float  # host receive time of the frame
-    t_device_s: float  # capture (mid-exposure) time on the camera's clock; nan if unknown
-    frame_index: int
-    x_mm: float
-    y_mm: float
-    tag_id: int
+    @property
+    def t_host_s(self) -> float: ...  # host receive time of the frame
+    @property
+    def t_device_s(self) -> float: ...  # capture (mid-exposure) time on the camera's clock; nan if unknown
+    @property
+    def frame_index(self) -> int: ...
+    @property
+    def x_mm(self) -> float: ...
+    @property
+    def y_mm(self) -> float: ...
+    @property
+    def tag_id(self) -> int: ...
 
 
 class GantryLimits(Protocol):
-    vmax_mm_s: tuple[float, float]  # per axis (x, y)
-    amax_mm_s2: tuple[float, float]  # per axis (x, y)
-    workspace_mm: tuple[float, float, float, float]  # reachable rectangle x0, y0, x1, y1
+    @property
+    def vmax_mm_s(self) -> tuple[float, float]: ...  # per axis (x, y)
+    @property
+    def amax_mm_s2(self) -> tuple[float, float]: ...  # per axis (x, y)
+    @property
+    def workspace_mm(self) -> tuple[float, float, float, float]: ...  # reachable rectangle x0, y0, x1, y1
 
 
 @runtime_checkable

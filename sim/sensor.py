@@ -140,7 +140,7 @@ class FingerGeometry:
     def to_scene(self, v_sensor: np.ndarray) -> np.ndarray:
         return np.asarray(v_sensor) @ self.axes
 
-    def lower_surface(self, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    def lower_surface(self, dx: np.ndarray | float, dy: np.ndarray | float) -> np.ndarray:
         """Height (mm) of the fingertip's lowest surface point above scene offset (dx, dy) from
         the hemisphere centre, relative to that centre (-radius straight below it); +inf where
         the fingertip does not cover the offset."""

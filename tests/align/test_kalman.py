@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("model", ["ca", "cv"])
-def test_F_and_Q_match_filterpy_and_compose(model: str) -> None:
+def test_F_and_Q_match_filterpy_and_compose(model: Literal["ca", "cv"]) -> None:
     cfg = AlignConfig(motion_model=model)
     m = StateModel(cfg)
     o = m.order

@@ -59,9 +59,9 @@ def test_conflicts_nan_and_clock_trouble_are_rejected(episode: kinsim.Episode) -
     with pytest.raises(DataError, match="same seq"):
         tactile_columns([*frames, replace(frames[4], t_host_s=frames[4].t_host_s + 1e-3)])
     with pytest.raises(DataError, match="seq must be an integer"):
-        tactile_columns([replace(frames[0], seq=1.5)])
+        tactile_columns([replace(frames[0], seq=1.5)])  # type: ignore[arg-type]  # the bad input under test
     with pytest.raises(DataError, match="expected a sequence"):
-        tag_columns(3)
+        tag_columns(3)  # type: ignore[arg-type]  # the bad input under test
     assert len(tag_columns(None)) == 0 and len(status_columns([])) == 0
 
 

@@ -189,6 +189,7 @@ def test_tag_tracker_on_simulated_frames() -> None:
         x0, y0 = rig.gantry.position_mm()
         rig.gantry.follow(np.array([0.0, 1.0]), np.array([x0, x0 + 20.0]), np.array([y0, y0]))
         rig.advance(1.0)
+        assert rig.frames is not None
         frames = rig.frames.drain()
     finally:
         rig.close()

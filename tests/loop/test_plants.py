@@ -84,7 +84,7 @@ def test_the_longest_silence_is_measured_and_restarts_when_taken(clock: Clock) -
 @pytest.mark.parametrize("which", ["gantry", "tactile", "poses"])
 def test_a_driver_fault_is_raised_from_service(clock: Clock, which: str) -> None:
     devices = {"gantry": Device(), "tactile": Device(), "poses": Device()}
-    plant = RigPlant(**devices, service_s=0.25)
+    plant = RigPlant(devices["gantry"], devices["tactile"], devices["poses"], service_s=0.25)
     devices[which].fault = RuntimeError(f"{which} faulted")
     plant.service()  # not due: the loop's work goes on
     clock.t += 0.25
@@ -123,7 +123,7 @@ def test_a_failed_drift_fit_at_rest_falls_back_to_the_offset_in_real_time(monkey
         with monkeypatch.context() as m:
             if stall:
                 m.setattr(hapctl.align, "estimate_clocks", stalled)
-            Explorer.calibrate(ex)
+            Explorer.calibrate(ex)  # type: ignore[arg-type]  # the parts of an Explorer it reads
         plant.close()
         return ex
 

@@ -32,6 +32,7 @@ def test_short_active_run_stores_everything(small_config, tmp_path) -> None:
         c = s["c"][s["usable"]]
         assert np.all((c[:, 0] >= ws[0] - 1) & (c[:, 0] <= ws[2] + 1))
         assert np.all((c[:, 1] >= ws[1] - 1) & (c[:, 1] <= ws[3] + 1))
+        assert ep.entropy is not None and ep.target is not None
         assert ep.entropy.shape == (24, 24) and ep.target.shape == (24, 24)
         assert ep.checkpoint and len(ep.checkpoint) > 1000
         raw = run.raw(k)
@@ -45,7 +46,7 @@ def test_short_active_run_stores_everything(small_config, tmp_path) -> None:
     assert all(0.5 < ep.metrics["near_ratio"] < 1.6 for ep in run.episodes[1:])
     # episode 0 follows an ergodic plan of the uniform target
     t0 = run.episodes[0].target
-    assert np.allclose(t0, t0.mean())
+    assert t0 is not None and np.allclose(t0, t0.mean())
     assert 0.9 <= summary["duty_cycle"] <= 1.0
 
 
@@ -149,6 +150,7 @@ def test_same_seed_same_metrics(small_config, tmp_path) -> None:
     ra, rb = load(tmp_path / "a"), load(tmp_path / "b")
     for ea, eb in zip(ra.episodes, rb.episodes, strict=True):
         assert np.array_equal(ea.samples["x"], eb.samples["x"])
+        assert ea.entropy is not None and eb.entropy is not None
         assert np.array_equal(ea.entropy, eb.entropy)
 
 
@@ -205,6 +207,7 @@ def test_target_power_tempers_the_planned_target(small_config, tmp_path) -> None
     ra, rb = load(tmp_path / "a"), load(tmp_path / "b")
     assert len(ra.episodes) >= 2 and len(rb.episodes) >= 2, (len(ra.episodes), len(rb.episodes))
     a, b = ra.episodes[1].target, rb.episodes[1].target
+    assert a is not None and b is not None
     np.testing.assert_allclose(b, target_from_entropy(a, power=3.0), rtol=1e-6, atol=1e-12)
     assert top_share(b) > top_share(a)
 

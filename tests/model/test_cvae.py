@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +23,7 @@ from hapctl.model.cvae import (
 )
 
 
-def _shapes(layers: list[nn.Linear]) -> list[tuple[int, int]]:
+def _shapes(layers: list[Any]) -> list[tuple[int, int]]:
     return [(layer.in_features, layer.out_features) for layer in layers]
 
 
@@ -87,7 +88,7 @@ def test_model_init_is_kaiming_uniform_with_the_configured_a() -> None:
         assert np.abs(b).max() <= bound + 1e-7
     # The field is used: a = 0 gives bound sqrt(6 / fan_in), well above 1 / sqrt(fan_in).
     m0 = CVAE(ModelConfig(init_a=0.0))
-    w0 = m0.encoder[1].weight.detach().abs().max().item()
+    w0 = m0.linears()[1].weight.detach().abs().max().item()  # the encoder's second layer
     assert w0 > 1.5 / math.sqrt(300)
 
 

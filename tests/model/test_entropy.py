@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import threading
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -57,7 +58,7 @@ def _naive_map(model: CVAE, xs: np.ndarray, ys: np.ndarray, z: np.ndarray) -> np
 
 
 @pytest.mark.parametrize("encoding", ["plain", "fourier"])
-def test_batched_map_equals_naive_per_cell_forward(encoding: str, rng) -> None:
+def test_batched_map_equals_naive_per_cell_forward(encoding: Literal["plain", "fourier"], rng) -> None:
     torch.manual_seed(2)
     model = CVAE(ModelConfig(condition_encoding=encoding))
     with torch.no_grad():  # make the variance head depend visibly on position

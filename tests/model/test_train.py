@@ -4,10 +4,12 @@ divergence."""
 from __future__ import annotations
 
 import threading
+from typing import cast
 
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
 from hapctl.model.config import ModelConfig
@@ -198,7 +200,7 @@ def test_divergence_stops_and_keeps_the_last_good_weights(rng) -> None:
     tr.train_for(0.5)
     good, good_steps = _weights(tr), tr.steps
     with torch.no_grad():  # a numerical blow-up between calls
-        tr.model.decoder[1].weight[0, 0] = float("nan")
+        cast(nn.Linear, tr.model.decoder[1]).weight[0, 0] = float("nan")
     with pytest.raises(TrainingDiverged, match="non-finite loss"):
         tr.train_for(0.5)
     assert _same(_weights(tr), good) and tr.steps == good_steps
@@ -335,7 +337,7 @@ def test_divergence_restores_the_average_too(rng) -> None:
     tr.train_for(0.5)
     good = {k: v.clone() for k, v in tr.served_model.state_dict().items()}
     with torch.no_grad():
-        tr.model.decoder[1].weight[0, 0] = float("nan")
+        cast(nn.Linear, tr.model.decoder[1]).weight[0, 0] = float("nan")
     with pytest.raises(TrainingDiverged):
         tr.train_for(0.5)
     assert _same(tr.served_model.state_dict(), good)

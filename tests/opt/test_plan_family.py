@@ -4,6 +4,8 @@ integrity (hash and a re-scoring of stored reference paths), and the shape-aware
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pytest
 
@@ -125,8 +127,10 @@ def test_auto_init_puts_the_chosen_guess_first() -> None:
 
     for values, first in ((pf.ring(72.5, 72.5, 40.0, 40.0, 2.0), "tour"), (np.ones((50, 50)), "lawnmower")):
         target = TargetGrid(values)
-        guesses = {}
-        for init, starts in (("auto", 1), ("auto", 2), ("tour", 1), ("lawnmower", 1)):
+        guesses: dict[tuple[str, int], list[np.ndarray]] = {}
+        inits: tuple[tuple[Literal["auto", "tour", "lawnmower"], int], ...] = (
+            ("auto", 1), ("auto", 2), ("tour", 1), ("lawnmower", 1))
+        for init, starts in inits:
             p = Planner(Limits(), dataclasses.replace(SMALL, init=init, starts=starts))
             P, phi_k = p.target_params(target)
             p.objective.params = ObjectiveParams(P, phi_k, np.zeros_like(P), np.zeros_like(phi_k), 0.0)

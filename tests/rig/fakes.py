@@ -371,7 +371,7 @@ def render_tags(
     import cv2
 
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
-    img = np.full((height, width), background, np.float32)
+    img: np.ndarray = np.full((height, width), background, np.float32)
     for tag_id, x, y in tags:
         S = 100
         quiet = 20

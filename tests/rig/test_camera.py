@@ -101,7 +101,7 @@ def test_video_file_source(tmp_path) -> None:
     from tests.rig.fakes import bed_to_image_homography, render_tags
 
     path = tmp_path / "clip.avi"
-    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480), False)
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 30.0, (640, 480), False)
     if not vw.isOpened():
         pytest.skip("this OpenCV build cannot write MJPG video")
     H = bed_to_image_homography()

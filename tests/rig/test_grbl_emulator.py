@@ -69,6 +69,12 @@ def project(**kw) -> Host:
 # --- the code tables ------------------------------------------------------------------------
 
 
+
+def mpos(st: P.Status) -> tuple[float, ...]:
+    """A report's machine position (MPos: the project's $10 reports it)."""
+    assert st.mpos is not None, st
+    return st.mpos
+
 def test_code_tables_agree_with_each_other_and_with_grbl_1_1h() -> None:
     # report.h / doc/csv: errors 1..38 without 18, 19; alarms 1..10; settings as `$$` prints them
     assert set(P.ERROR_CODES) == set(range(1, 39)) - {18, 19}
@@ -161,13 +167,13 @@ def test_hold_complete_parses_no_line_until_resume_then_runs_the_buffered_jog() 
     assert (st.state, st.substate) == ("Hold", 0)  # protocol.c:273 idle -> hold complete
     h.send("$J=G91X5F3000\n")
     assert not [r for r in h.run(0.5) if isinstance(r, P.Ok | P.ErrorReply)]  # protocol.c:546
-    assert h.status().mpos[0] == 50.0
+    assert mpos(h.status())[0] == 50.0
     h.send("~")
     out = h.run(0.01)
     assert [r for r in out if isinstance(r, P.Ok)]
     assert h.status().state == "Jog"
     h.wait_state("Idle")
-    assert h.status().mpos[0] == pytest.approx(55.0)
+    assert mpos(h.status())[0] == pytest.approx(55.0)
 
 
 def test_feed_hold_during_a_jog_cancels_it_and_never_holds() -> None:
@@ -178,7 +184,7 @@ def test_feed_hold_during_a_jog_cancels_it_and_never_holds() -> None:
     h.send("!")
     h.run(0.01)
     assert h.status().state == "Jog"
-    assert h.wait_state("Idle").mpos[0] < 110.0
+    assert mpos(h.wait_state("Idle"))[0] < 110.0
 
 
 def _cancel_run(second_cancel: bool) -> tuple[float, list[P.Reply], float]:
@@ -197,9 +203,9 @@ def _cancel_run(second_cancel: bool) -> tuple[float, list[P.Reply], float]:
         during += out
         if any(isinstance(r, P.Ok) for r in during):
             break
-    x_stop = h.status().mpos[0]
+    x_stop = mpos(h.status())[0]
     h.wait_state("Idle")
-    return x_stop, during, h.status().mpos[1]
+    return x_stop, during, mpos(h.status())[1]
 
 
 def test_jog_cancel_blocks_parsing_until_it_completes_then_runs_buffered_jogs() -> None:
@@ -219,7 +225,7 @@ def test_jog_cancel_outside_a_jog_does_nothing() -> None:
     h.send(b"\x85")
     h.run(0.01)
     assert h.status().state == "Run"
-    assert h.wait_state("Idle").mpos[0] == pytest.approx(70.0)
+    assert mpos(h.wait_state("Idle"))[0] == pytest.approx(70.0)
 
 
 # --- error codes, soft limits, pins ---------------------------------------------------------

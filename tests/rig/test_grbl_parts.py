@@ -121,14 +121,14 @@ def test_interruption_rules() -> None:
     idle = status("Idle")
     assert interruption(status("Jog", pins="H"), moving=True, mid_path=False, acked_due_in_s=0.0) \
         == "input pin triggered while moving: feed hold (Pn:H)"
-    assert "X limit, Y limit" in interruption(status("Jog", pins="XYP"), moving=True, mid_path=True,
-                                              acked_due_in_s=0.0)
+    assert "X limit, Y limit" in str(interruption(status("Jog", pins="XYP"), moving=True, mid_path=True,
+                                                  acked_due_in_s=0.0))
     assert interruption(status("Idle", pins="P"), moving=True, mid_path=True, acked_due_in_s=0.0) is None  # probe
     assert interruption(status("Idle", pins="X"), moving=False, mid_path=False, acked_due_in_s=0.0) is None
-    assert "Hold:0" in interruption(status("Hold", substate=0), moving=True, mid_path=True, acked_due_in_s=0.0)
+    assert "Hold:0" in str(interruption(status("Hold", substate=0), moving=True, mid_path=True, acked_due_in_s=0.0))
     assert interruption(status("Hold", substate=0), moving=True, mid_path=False, acked_due_in_s=0.0) is None
-    assert "Idle in the middle" in interruption(idle, moving=True, mid_path=True,
-                                                acked_due_in_s=IDLE_FLUSH_MARGIN_S + 0.05)
+    assert "Idle in the middle" in str(interruption(idle, moving=True, mid_path=True,
+                                                    acked_due_in_s=IDLE_FLUSH_MARGIN_S + 0.05))
     assert interruption(idle, moving=True, mid_path=True, acked_due_in_s=IDLE_FLUSH_MARGIN_S - 0.05) is None
 
 

@@ -88,7 +88,8 @@ def test_unknown_status_fields_are_kept_not_fatal() -> None:
 def test_settings_and_startup_lines() -> None:
     assert P.parse_line("$110=7200.000") == P.Setting(110, 7200.0, "7200.000")
     assert P.parse_line("$0=10") == P.Setting(0, 10.0, "10")
-    assert P.parse_line("$11=0.010").value == pytest.approx(0.01)
+    setting = P.parse_line("$11=0.010")
+    assert isinstance(setting, P.Setting) and setting.value == pytest.approx(0.01)
     assert P.parse_line("$N0=G54") == P.StartupLine(0, "G54")
     assert P.parse_line("$N1=") == P.StartupLine(1, "")
 
@@ -118,7 +119,8 @@ def test_parameter_printout() -> None:
         assert r == P.Parameter(name, (1.0, -2.0, 3.5))
     assert P.parse_line("[TLO:0.000]") == P.Parameter("TLO", (0.0,))
     assert P.parse_line("[PRB:0.000,0.000,0.000:0]") == P.Parameter("PRB", (0.0, 0.0, 0.0), False)
-    assert P.parse_line("[PRB:1.000,2.000,-3.000:1]").probe_success is True
+    probe = P.parse_line("[PRB:1.000,2.000,-3.000:1]")
+    assert isinstance(probe, P.Parameter) and probe.probe_success is True
 
 
 def test_startup_line_execution() -> None:

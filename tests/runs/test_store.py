@@ -13,6 +13,7 @@ import tempfile
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -56,6 +57,7 @@ def test_round_trip(tmp_path: Path, rng: np.random.Generator) -> None:
         for key, value in arrays["samples"].items():
             np.testing.assert_array_equal(ep.samples[key], value)
             assert ep.samples[key].dtype == value.dtype
+        assert ep.executed is not None
         np.testing.assert_array_equal(ep.executed["x_mm"], arrays["path"]["x_mm"])
         assert ep.checkpoint == arrays["checkpoint"]
         assert ep.alignment == {**arrays["alignment"], "drift_ppm": None}
@@ -107,6 +109,7 @@ def test_mcap_package_reads_closed_file_and_schemas_validate(small_run: Path) ->
     import jsonschema
 
     for schema, _channel, message in messages:
+        assert schema is not None
         jsonschema.validate(json.loads(message.data), json.loads(schema.data))
         assert message.log_time == message.publish_time
 
@@ -242,7 +245,7 @@ def test_save_episode_rejects_bad_input(tmp_path: Path, rng: np.random.Generator
         good = episode_arrays(0, rng)
         with pytest.raises(DataError, match="next episode to save is 0"):
             store.save_episode(1, **good)
-        cases = [
+        cases: list[tuple[dict[str, Any], str]] = [
             ({"plan": {"t_s": np.arange(3.0), "x_mm": np.arange(3.0)}}, "plan: missing 'y_mm'"),
             ({"plan": {"t_s": np.arange(3.0), "x_mm": np.arange(4.0), "y_mm": np.arange(3.0)}}, "plan.x_mm: shape"),
             ({"entropy": np.full((4, 4), np.nan)}, "entropy: contains NaN"),

@@ -137,7 +137,7 @@ def test_flat_acrylic_is_uninformative() -> None:
     assert r[:, 6:10].std(axis=0).max() < 5.0  # below the 10-count noise
 
 
-def _transient(samples: list, coord: str, border: float) -> tuple[float, float]:
+def _transient(samples: list, coord: str, border: float) -> tuple[float, float, float]:
     pos = np.array([getattr(x, coord) for x in samples])
     r = np.array([x.response_counts for x in samples])
     before = np.median(r[pos < border - 8], axis=0)

@@ -31,7 +31,8 @@ ACCEL = 500.0
 
 def decode_bridge(data: bytes) -> tuple[list[tuple[int, int, tuple[int, ...]]], int, bytes]:
     """An independent reader of the bridge frame spec: (frames, bad CRC count, leftover)."""
-    frames, bad, i = [], 0, 0
+    frames: list[tuple[int, int, tuple[int, ...]]] = []
+    bad, i = 0, 0
     while True:
         j = data.find(b"\xa5\x5a", i)
         if j < 0 or len(data) - j < 4:
@@ -207,7 +208,7 @@ def test_real_time_lock_and_slow_physics_warning(caplog) -> None:
             time.sleep(0.0025)
             step(x, y)
 
-        rig.world.step = slow_step  # type: ignore[method-assign]
+        rig.world.step = slow_step  # type: ignore[method-assign,assignment]
         threading.Timer(1.3, rig.stop).start()
         with caplog.at_level(logging.WARNING, logger="sim.serve"):
             rig.serve_forever(install_signals=False, rtf_window_s=0.5)
@@ -233,7 +234,7 @@ def test_bridge_clock_keeps_wall_time_when_the_physics_falls_behind() -> None:
         time.sleep(0.0025)
         step(x, y)
 
-    rig.world.step = slow_step  # type: ignore[method-assign]
+    rig.world.step = slow_step  # type: ignore[method-assign,assignment]
     tap = BridgeTap(rig.biotac_port.path)
     try:
         time.sleep(0.2)
@@ -499,7 +500,7 @@ def test_bridge_frames_decode_with_crc(vrig: VirtualRigClient) -> None:
 def test_camera_stream_delivers_frames(vrig: VirtualRigClient) -> None:
     host, port = vrig.info["camera"].removeprefix("tcp://").split(":")
     with socket.create_connection((host, int(port)), timeout=5) as sock:
-        frames = []
+        frames: list[tuple[int, float, int, int, bytes]] = []
         buf = b""
         while len(frames) < 4:
             while len(buf) < 32:
