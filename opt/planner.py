@@ -95,6 +95,11 @@ class PlannerConfig:
         near the floor there too, so its samples are taken at the speed the floor names
         (the loop's entropy maps are evaluated at the model's `motion_scale_mm_s`). Turns,
         the start and the end at rest still dip below it.
+    speed_ceiling_mm_s: a soft ceiling on the speed at every knot (mm/s); 0: none. The
+        objective gains SPEED_FLOOR_WEIGHT times the mean over the knots of
+        max(0, |v|^2 / ceiling^2 - 1)^2, so that with a floor the plan's samples are taken in a
+        band of speeds (docs/science.md §17). Unlike the limits it is not a bound: a plan
+        crosses it where the ergodic objective gains more than the penalty costs.
     """
 
     horizon_s: float = 30.0
@@ -118,6 +123,7 @@ class PlannerConfig:
     replan_s: float = 0.0
     min_speed_mm_s: float = 0.0
     speed_floor_mm_s: float = 0.0
+    speed_ceiling_mm_s: float = 0.0
 
     def __post_init__(self) -> None:
         def pos(name: str, integer: bool = False) -> None:
@@ -152,6 +158,11 @@ class PlannerConfig:
             raise LimitsError(f"min_speed_mm_s: must be >= 0, got {self.min_speed_mm_s!r}")
         if not (math.isfinite(self.speed_floor_mm_s) and self.speed_floor_mm_s >= 0):
             raise LimitsError(f"speed_floor_mm_s: must be >= 0, got {self.speed_floor_mm_s!r}")
+        if not (math.isfinite(self.speed_ceiling_mm_s) and self.speed_ceiling_mm_s >= 0):
+            raise LimitsError(f"speed_ceiling_mm_s: must be >= 0, got {self.speed_ceiling_mm_s!r}")
+        if 0 < self.speed_ceiling_mm_s < self.speed_floor_mm_s:
+            raise LimitsError(f"speed_ceiling_mm_s: {self.speed_ceiling_mm_s:g} mm/s is below the "
+                              f"speed floor ({self.speed_floor_mm_s:g} mm/s)")
 
 
 @dataclass(frozen=True)
@@ -290,13 +301,18 @@ class Planner:
             g.append(ca.vec(A[:, 1:] - A[:, :-1]))
             lbg.append(-jn * np.ones(2 * (NT - 1)))
             ubg.append(jn * np.ones(2 * (NT - 1)))
-        speed_pen = None
+        pens = []
+        s2 = V[0, :N] ** 2 + V[1, :N] ** 2
         if cfg.speed_floor_mm_s > 0:
             # every knot's shortfall below the floor, relative to it, squared, averaged over the
             # horizon's knots: 1 for a plan at rest throughout, 0 for one at or above the floor
             r2 = (cfg.speed_floor_mm_s / lim.vmax_mm_s) ** 2
-            s2 = V[0, :N] ** 2 + V[1, :N] ** 2
-            speed_pen = SPEED_FLOOR_WEIGHT * ca.sum2(ca.fmax(0, 1 - s2 / r2) ** 2) / N
+            pens.append(ca.sum2(ca.fmax(0, 1 - s2 / r2) ** 2) / N)
+        if cfg.speed_ceiling_mm_s > 0:
+            # the same for every knot's excess over the ceiling: 0 for a plan at or below it
+            c2 = (cfg.speed_ceiling_mm_s / lim.vmax_mm_s) ** 2
+            pens.append(ca.sum2(ca.fmax(0, s2 / c2 - 1) ** 2) / N)
+        speed_pen = SPEED_FLOOR_WEIGHT * sum(pens[1:], pens[0]) if pens else None
         if cfg.min_speed_mm_s > 0:
             # path length over the horizon, the speed at the knots (normalised by vmax; the
             # 1e-6 keeps the gradient finite at rest) averaged over the N intervals
@@ -640,7 +656,8 @@ class Planner:
 
     def _value(self, z: np.ndarray) -> float:
         pts = np.asarray(self._points_fn(z))
-        pen = float(self._speed_pen_fn(z)) if self.config.speed_floor_mm_s > 0 else 0.0
+        speed_terms = self.config.speed_floor_mm_s > 0 or self.config.speed_ceiling_mm_s > 0
+        pen = float(self._speed_pen_fn(z)) if speed_terms else 0.0
         return self.objective.value(np.concatenate([pts[0], pts[1]])) + pen
 
     def initial_guesses(self, target: TargetGrid, P: np.ndarray, start: tuple[float, float],

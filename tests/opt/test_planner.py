@@ -332,3 +332,35 @@ def test_a_speed_floor_keeps_the_plan_moving_where_the_target_has_mass() -> None
         kl[floor] = res.kl
     assert q10[0.0] < 40.0 and q10[60.0] > 45.0, q10
     assert kl[60.0] < 1.01 * kl[0.0], kl
+
+
+def test_a_speed_ceiling_keeps_the_plan_in_a_band_of_speeds() -> None:
+    """`speed_ceiling_mm_s` penalises every knot above the ceiling: on the thin ring the plan
+    with the floor alone races at up to about 110 mm/s (90th percentile of its speed away from
+    the start and the end); with a ceiling of 75 as well it stays below 90 and keeps the floor,
+    for a KL measure within a few per cent."""
+    g = TargetGrid(np.ones((40, 40)))
+    xc, yc = g.centres()
+    X, Y = np.meshgrid(xc, yc)
+    d = np.abs(np.hypot(X - 72, Y - 72) - 40)
+    ring = TargetGrid(0.05 + np.exp(-(d**2) / 18.0))
+    limits = Limits()
+    q, kl = {}, {}
+    for ceiling in (0.0, 75.0):
+        cfg = dataclasses.replace(SMALL, speed_floor_mm_s=60.0, speed_ceiling_mm_s=ceiling)
+        res = Planner(limits, cfg).solve(ring, (20.0, 20.0))
+        assert_feasible(res, limits, (20.0, 20.0))
+        tr = res.trajectory
+        q[ceiling] = np.percentile(np.hypot(tr.vx, tr.vy)[10:-10], [10, 90])
+        kl[ceiling] = res.kl
+    assert q[0.0][1] > 100.0 and q[75.0][1] < 90.0, q
+    assert q[75.0][0] > 45.0, q
+    assert kl[75.0] < 1.05 * kl[0.0], kl
+
+
+@pytest.mark.parametrize("floor, ceiling, match", [(0.0, -1.0, "speed_ceiling_mm_s: must be >= 0"),
+                                                   (0.0, float("inf"), "speed_ceiling_mm_s: must be >= 0"),
+                                                   (60.0, 50.0, "below the speed floor")])
+def test_bad_speed_ceiling_is_named(floor: float, ceiling: float, match: str) -> None:
+    with pytest.raises(LimitsError, match=match):
+        dataclasses.replace(SMALL, speed_floor_mm_s=floor, speed_ceiling_mm_s=ceiling)
