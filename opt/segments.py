@@ -44,6 +44,7 @@ def plan_segments(
     junction_deviation_mm: float | None = None,
     workspace_mm: tuple[float, float, float, float] | None = None,
     safety: float = 0.5,
+    step_mm: tuple[float, float] | None = None,
 ) -> list[Segment]:
     """Cut a path into jog segments: (t_start, t_end, x_end, y_end, feed_mm_min).
 
@@ -51,8 +52,11 @@ def plan_segments(
     joined by a cubic Hermite curve (clipped to the workspace) and, given GRBL's junction
     acceleration and deviation, each segment is kept short enough that its corner does not slow
     GRBL below the planned speed (module docstring). Segments too short for GRBL's resolution are
-    merged into the next; the feed of each is its length over its duration, at least GRBL's
-    minimum of 1 mm/min."""
+    merged into the next: shorter than `min_step_mm`, or, given the machine's step size per axis
+    (`step_mm`: 1/$100, 1/$101), moving less than one step along both axes, which GRBL would round
+    to an empty block and drop together with its time (planner.c rounds every target to whole
+    steps); a move of at least one step along an axis is at least one step after rounding. The
+    feed of each is its length over its duration, at least GRBL's minimum of 1 mm/min."""
     t = np.asarray(t_s, dtype=float) - float(t_s[0])
     x = np.asarray(x_mm, dtype=float)
     y = np.asarray(y_mm, dtype=float)
@@ -94,12 +98,20 @@ def plan_segments(
     segs: list[Segment] = []
     t_start, x0, y0 = 0.0, float(xk[0]), float(yk[0])
     n = tk.size - 1
+    sx, sy = step_mm if step_mm is not None else (0.0, 0.0)
+    if not (sx >= 0 and sy >= 0 and math.isfinite(sx) and math.isfinite(sy)):
+        raise ValueError(f"step_mm must be finite and >= 0, got {step_mm!r}")
     for i in range(1, n + 1):
         d = math.hypot(xk[i] - x0, yk[i] - y0)
-        if d < min_step_mm and i < n:
+        under_step = abs(xk[i] - x0) < sx and abs(yk[i] - y0) < sy
+        if (d < min_step_mm or under_step) and i < n:
             continue
         if d < min_step_mm:  # a final stretch at rest: nothing to send
             break
+        if under_step and segs:  # the end lies under a step from the last target: end there
+            t_start, _, _, _, _ = segs.pop()
+            x0, y0 = (segs[-1][2], segs[-1][3]) if segs else (float(xk[0]), float(yk[0]))
+            d = math.hypot(xk[i] - x0, yk[i] - y0)
         dt = float(tk[i]) - t_start
         feed = max(1.0, d / dt * 60.0)
         segs.append((t_start, float(tk[i]), float(xk[i]), float(yk[i]), feed))

@@ -38,12 +38,14 @@ class Motion(Link):
 
     def _segments(self, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[tuple[float, float, float, float, float]]:
         cfg = self.config
+        # segments under one step would be dropped by GRBL as empty blocks, with their time
+        step = self.settings.step_mm if self.settings is not None else None
         if cfg.smooth_paths and self.settings is not None:
             segs = plan_segments(
                 t, x, y, cfg.segment_s, smooth=True, min_segment_s=cfg.min_segment_s,
                 junction_accel_mm_s2=min(self.limits.amax_mm_s2),
                 junction_deviation_mm=self.settings.junction_deviation_mm,
-                workspace_mm=self.limits.workspace_mm,
+                workspace_mm=self.limits.workspace_mm, step_mm=step,
             )
             # GRBL's max rate is per axis ($110/$111): a diagonal may run faster along the path
             tol = 1.0 + cfg.speed_tolerance
@@ -57,7 +59,7 @@ class Motion(Link):
             if ok:
                 return segs
             log.info("smoothed path would exceed $110/$111: streaming the plain path")
-        return plan_segments(t, x, y, cfg.segment_s)
+        return plan_segments(t, x, y, cfg.segment_s, step_mm=step)
 
     def _stream_loop(self, segs: list[tuple[float, float, float, float, float]]) -> None:
         cfg = self.config

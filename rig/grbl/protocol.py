@@ -659,6 +659,14 @@ class MachineSettings:
         return self._get(13) != 0
 
     @property
+    def step_mm(self) -> tuple[float, float] | None:
+        """The X and Y step sizes (1/$100, 1/$101), None when `$$` did not give both."""
+        sx, sy = self.values.get(100, 0.0), self.values.get(101, 0.0)
+        if not (sx > 0 and sy > 0 and math.isfinite(sx) and math.isfinite(sy)):
+            return None
+        return 1.0 / sx, 1.0 / sy
+
+    @property
     def junction_deviation_mm(self) -> float:
         return float(self.values.get(11, math.nan))
 

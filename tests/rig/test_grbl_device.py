@@ -10,6 +10,7 @@ fault."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import time
@@ -146,6 +147,34 @@ def test_plan_segments_known_answer() -> None:
     assert ends == sorted(ends) and ends[-1] == pytest.approx(20.0)
     jump = [s for s in segs if s[1] - s[0] > 0.06]
     assert len(jump) == 1 and jump[0][0] == pytest.approx(0.5) and jump[0][1] == pytest.approx(1.55)
+
+
+def test_plan_segments_on_the_step_grid_keep_the_plan_s_time() -> None:
+    """A slow start streamed as 50 ms segments begins with moves of a few micrometres, which
+    GRBL rounds to empty blocks and drops with their time (planner.c `lround`; 0.025 mm steps at
+    $100 = 40): the machine then runs ahead of the plan by those segments' time. With the step
+    size, `plan_segments` merges them: every segment moves at least one step along some axis, so
+    no target rounds onto the one before, and the segments' times still tile the plan."""
+    t = np.linspace(0.0, 3.0, 301)
+    ramp = 0.5 - 0.5 * np.cos(np.pi * t / 3.0)  # from rest, smoothly: ~3 mm in 3 s
+    x, y = 72.5 + 3.0 * ramp * ramp, 72.5 + 1.0 * ramp * ramp
+    step = (0.025, 0.025)
+
+    def steps(v: float) -> int:  # C's lround on the grid
+        return math.floor(v / 0.025 + 0.5)
+
+    plain = plan_segments(t, x, y, 0.05)
+    on_grid = plan_segments(t, x, y, 0.05, step_mm=step)
+    for segs, empty in ((plain, True), (on_grid, False)):
+        ends = [(x[0], y[0])] + [(s[2], s[3]) for s in segs]
+        rounded = [(steps(a), steps(b)) for a, b in ends]
+        assert any(p == q for p, q in itertools.pairwise(rounded)) == empty
+        assert segs[0][0] == 0.0 and all(a[1] == b[0] for a, b in itertools.pairwise(segs))
+        assert segs[-1][2:4] == pytest.approx((x[-1], y[-1]))
+    assert len(on_grid) < len(plain)
+    assert all(max(abs(b[2] - a[2]), abs(b[3] - a[3])) >= 0.025 for a, b in itertools.pairwise(on_grid))
+    with pytest.raises(ValueError, match="step_mm"):
+        plan_segments(t, x, y, 0.05, step_mm=(-0.025, 0.025))
 
 
 def test_tracking_stats_finds_a_pure_delay() -> None:
