@@ -18,6 +18,8 @@ structurally (this package does not import hapctl):
   is a `GantryCommand` record (t_host_s = when sent, t_due_s = when the plan meant the carriage
   to be at its end). Status reports are sampled at `status_hz` (GRBL's `?` polling, 10 Hz) and
   received `report_lag_s` later; `position_mm()` is the latest received report, as on the rig.
+  Positions are continuous here; GRBL's step grid (0.025 mm at 40 steps/mm, at most half of it
+  in error) is emulated by the serial emulator `sim.grbl`, not by this lockstep gantry.
   `stop()` is a jog cancel: the planner decelerates within its limits and drops queued segments.
 - `SimTactile` (TactileSensor): the World's 100 Hz samples, received by the host
   `latency_s` (+ uniform jitter) after the end of each sample window; `t_device_s` is the

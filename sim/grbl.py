@@ -19,7 +19,12 @@ What it does as GRBL 1.1h does (documents: "Grbl v1.1 Interface", "Commands", "J
   clear, Bf when $10 bit 1 is set: stock $10=1 has none; Pn: when `set_pins` has triggered
   limit or control pins), with `|WCO:` in the first report after a reset and
   every 10 (idle) or 30 (busy) reports, and `|Ov:` the report after a WCO and every 10 / 20.
-  States Idle, Run, Hold:0, Hold:1, Jog, Alarm, Check, Home, Sleep.
+  States Idle, Run, Hold:0, Hold:1, Jog, Alarm, Check, Home, Sleep. Positions are on the step
+  grid ($100, $101 steps/mm; 0.025 mm at the X-Carve's 40): every motion target is rounded to
+  whole steps (`lround`, planner.c plan_buffer_line; a target within half a step of where the
+  machine will be is an empty block: ok, no motion), and the report gives the step counters over
+  steps/mm (report.c report_realtime_status). G91 increments start from the unrounded target,
+  as GRBL's parser keeps it, until the parser resynchronises with the steps.
 - `$$` prints $0..$132 as GRBL 1.1 does; `$x=val` stores a setting (error:3 for unknown
   numbers, error:4 for negative values, error:10 for $20=1 without homing, error:8 unless idle
   or in alarm); $110/$111 (mm/min), $120/$121 (mm/s^2) and $11 set the planner's limits.
@@ -196,6 +201,11 @@ class EmulatorConfig:
                 raise EmulatorConfigError(f"settings: ${key} is not a GRBL 1.1 setting")
 
 
+def _lround(value: float) -> int:
+    """C's lround: to the nearest integer, halves away from zero (Python's round halves to even)."""
+    return int(math.copysign(math.floor(abs(value) + 0.5), value))
+
+
 def _fmt_float(value: float, decimals: int) -> str:
     return f"{value:.{decimals}f}"
 
@@ -276,6 +286,7 @@ class GrblEmulator:
         self._critical = False
         self._modal = _Modal()
         self._pending_motion: tuple[tuple[float, float, float], float, str] | None = None
+        self._gc_target: tuple[float, float] | None = None  # the last motion's unrounded target
         self._pending_reply = False
         self._dwell_p: float | None = None
         self._dwell_until: float | None = None
@@ -308,8 +319,9 @@ class GrblEmulator:
 
     @property
     def machine_position_mm(self) -> tuple[float, float]:
-        """MPos x, y: where GRBL believes the carriage is (0, 0 after a power-up until $H)."""
-        return self.planner.position_mm
+        """MPos x, y: where GRBL believes the carriage is (0, 0 after a power-up until $H), on
+        the step grid."""
+        return self._on_steps(*self.planner.position_mm)
 
     @property
     def position_known(self) -> bool:
@@ -339,6 +351,24 @@ class GrblEmulator:
 
     def scene_to_machine(self, x_mm: float, y_mm: float) -> tuple[float, float]:
         return (x_mm - self.origin_mm[0], y_mm - self.origin_mm[1])
+
+    def _on_steps(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+        """A machine position on the step grid ($100, $101 steps/mm): GRBL's planner rounds every
+        target to whole steps (`lround`, planner.c plan_buffer_line) and reports the step counters
+        over steps/mm (report.c report_realtime_status, system.c
+        system_convert_array_steps_to_mpos)."""
+        sx, sy = self.settings[100], self.settings[101]
+        return (_lround(x_mm * sx) / sx, _lround(y_mm * sy) / sy)
+
+    def _parser_position(self) -> tuple[float, float]:
+        """Where G91 increments and G10 L20 start from: GRBL's parser keeps the programmed target
+        unrounded (gc_state.position) until it resynchronises with the step counters (after a
+        reset, a jog cancel, homing), when the machine's planned end is no longer that target
+        rounded to steps."""
+        end = self.planner.planned_end_mm
+        if self._gc_target is not None and self._on_steps(*self._gc_target) == end:
+            return self._gc_target
+        return end
 
     @property
     def wco_mm(self) -> tuple[float, float, float]:
@@ -411,7 +441,7 @@ class GrblEmulator:
         """The status line GRBL would send now (without CR LF)."""
         mask = int(self.settings[10])
         inches = bool(self.settings[13])
-        x, y = self.planner.position_mm
+        x, y = self.machine_position_mm
         pos = (x, y, 0.0)
         wco = self.wco_mm
         if not mask & 1:
@@ -1101,7 +1131,7 @@ class GrblEmulator:
         # in float32, as the AVR computes it (read_float, MM_PER_INCH, coord offsets)
         f32 = np.float32
         scale = f32(MM_PER_INCH) if inches else f32(1.0)
-        base = (*self.planner.planned_end_mm, 0.0)
+        base = (*self._parser_position(), 0.0)
         wco = self.wco_mm
         out = []
         for i, axis in enumerate("XYZ"):
@@ -1139,7 +1169,7 @@ class GrblEmulator:
             return 0
         idx = self._modal.coord if p == 0 else p - 1
         scale = MM_PER_INCH if inches else 1.0
-        pos = (*self.planner.planned_end_mm, 0.0)
+        pos = (*self._parser_position(), 0.0)
         off = self._coord_offsets[idx]
         for i in axes:
             v = values["XYZ"[i]] * scale
@@ -1165,7 +1195,9 @@ class GrblEmulator:
             return
         (x, y, _z), feed, kind = self._pending_motion
         self._pending_motion = None
-        queued = self.planner.queue_line(x, y, feed, kind=kind)  # type: ignore[arg-type]
+        self._gc_target = (x, y)
+        # a target within half a step of the planned end is an empty block: ok, no motion
+        queued = self.planner.queue_line(*self._on_steps(x, y), feed, kind=kind)  # type: ignore[arg-type]
         if queued:
             if kind == "jog" and self.state == "Idle":
                 self.state = "Jog"

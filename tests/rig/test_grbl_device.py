@@ -380,7 +380,8 @@ def test_move_to_and_stop(rig) -> None:
     assert wait_for(lambda: not g.busy())
     x, y = g.position_mm()
     assert 15.0 < x < 30.0 and x == pytest.approx(y, abs=0.01)
-    assert carriage(emu) == pytest.approx((x, y), abs=1e-3)  # the driver's last report is the machine
+    # the driver's last report is the machine, to the step grid (half of 0.025 mm at $100 = 40)
+    assert carriage(emu) == pytest.approx((x, y), abs=0.0125 + 1e-9)
     assert b"\x85" in emu.realtime_bytes() and b"!" not in emu.realtime_bytes()
     assert g.fault is None
     cmd = g.drain_commands()[0]

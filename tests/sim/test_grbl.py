@@ -207,6 +207,28 @@ def test_soft_limit_on_gcode_is_a_critical_alarm(host: Host) -> None:
     assert host.status()["state"] == "Alarm"
 
 
+def test_positions_are_on_the_step_grid_and_increments_keep_the_unrounded_target(host: Host) -> None:
+    """GRBL 1.1h rounds every target to whole steps (planner.c, `lround`; $100 = $101 = 40
+    steps/mm here), reports the step counters over steps/mm (report.c), and keeps the programmed
+    target unrounded for G91 increments (gcode.c: a jog copies its target to gc_state.position)."""
+    assert host.command("$J=G90G53X40.0123Y40.013F3000") == ["ok"]
+    host.run(1.0)
+    s = host.status()
+    assert (s["x"], s["y"]) == (40.0, 40.025)  # lround(1600.492) = 1600, lround(1600.52) = 1601
+    assert host.g.position_mm == host.g.machine_position_mm == (40.0, 40.025)  # scene = machine here
+    xs = []
+    for _ in range(3):  # 40.0223 -> step 1601; 40.0323 -> 1601 (an empty block); 40.0423 -> 1602
+        assert host.command("$J=G91X0.01F3000") == ["ok"]
+        host.run(0.5)
+        xs.append(host.status()["x"])
+    assert xs == [40.025, 40.025, 40.05]
+    host.command("$100=80")  # the grid follows the setting
+    assert host.command("$J=G90G53X40.0123F3000") == ["ok"]
+    host.run(0.5)
+    assert host.g.machine_position_mm[0] == 40.0125  # lround(3200.984) = 3201 steps of 1/80 mm
+    assert host.status()["x"] == 40.013  # reported to 3 decimals (report.c, N_DECIMAL_COORDVALUE_MM)
+
+
 def test_jog_moves_at_the_limited_speed(host: Host) -> None:
     host.command("$J=G91X80F100000")  # asks for far more than $110
     samples = []
@@ -215,10 +237,16 @@ def test_jog_moves_at_the_limited_speed(host: Host) -> None:
         s = host.status()
         samples.append((host.g.time_s, s["x"], s["f"]))
     assert max(f for _, _, f in samples) == 7200
-    # Between two reports in the cruise phase MPos moved 120 mm/s times the interval.
+    # Between two reports in the cruise phase MPos moved 120 mm/s times the interval, to the
+    # step grid (0.025 mm at $100 = 40): at most one step over the interval; over the whole
+    # cruise the speed is exact.
     cruise = [(t, x) for t, x, f in samples if f == 7200]
     speeds = [(x1 - x0) / (t1 - t0) for (t0, x0), (t1, x1) in itertools.pairwise(cruise)]
-    assert len(speeds) > 10 and all(v == pytest.approx(120.0, abs=0.5) for v in speeds[1:-1])
+    steps = [round(x * 40.0, 6) for _, x in cruise]
+    assert all(s == int(s) for s in steps), steps
+    assert len(speeds) > 10 and all(v == pytest.approx(120.0, abs=0.025 / 0.02 + 1e-6) for v in speeds[1:-1])
+    (t0, x0), (t1, x1) = cruise[1], cruise[-2]
+    assert (x1 - x0) / (t1 - t0) == pytest.approx(120.0, abs=0.025 / (t1 - t0) + 1e-6)
 
 
 def test_jog_cancel_stops_within_deceleration_distance_and_flushes(host: Host) -> None:
