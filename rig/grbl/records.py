@@ -62,7 +62,7 @@ class TrackingStats:
     rms_mm: float
     max_mm: float
     p95_mm: float
-    lag_s: float  # the delay of reported behind plan that minimises the RMS error
+    lag_s: float  # the delay of reported behind plan that minimises the RMS error (< 0: ahead)
     rms_at_lag_mm: float
     duration_s: float  # from the first segment sent to Idle
 
@@ -80,8 +80,11 @@ def tracking_stats(
     *,
     t_end_host_s: float | None = None,
     max_lag_s: float = 0.5,
+    min_lag_s: float = -0.2,
 ) -> TrackingStats:
-    """Error between the plan (times from 0, started at host time t0) and status reports."""
+    """Error between the plan (times from 0, started at host time t0) and status reports; the
+    best single delay is searched over [min_lag_s, max_lag_s] in 5 ms steps. It may be negative:
+    a machine ahead of the plan (GRBL dropping a block's time, a pace keeper that overshoots)."""
     t_rep = np.array([s.t_host_s for s in status], dtype=float)
     if t_end_host_s is None:
         t_end_host_s = t0_host_s + float(t_plan[-1])
@@ -99,7 +102,7 @@ def tracking_stats(
         return np.hypot(xr - np.interp(tt, t_plan, x_plan), yr - np.interp(tt, t_plan, y_plan))
 
     e0 = err(0.0)
-    lags = np.arange(0.0, max_lag_s + 1e-9, 0.005)
+    lags = np.arange(round(min_lag_s / 0.005), round(max_lag_s / 0.005) + 1) * 0.005
     rms = np.array([np.sqrt(np.mean(err(lag) ** 2)) for lag in lags])
     best = int(np.argmin(rms))
     return TrackingStats(

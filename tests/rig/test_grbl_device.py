@@ -185,13 +185,13 @@ def test_tracking_stats_finds_a_pure_delay() -> None:
     t = np.linspace(0, 2, 201)
     x = 50 + 30 * np.sin(2 * np.pi * t / 2)
     y = 40 + 20 * np.cos(2 * np.pi * t / 2)
-    lag = 0.08
     ts = np.arange(0.2, 1.9, 0.05)
-    rep = [S(100.0 + tt, np.interp(tt - lag, t, x), np.interp(tt - lag, t, y)) for tt in ts]
-    st = tracking_stats(t, x, y, 100.0, rep)
-    assert st.lag_s == pytest.approx(lag, abs=0.006)
-    assert st.rms_at_lag_mm < 0.2 < st.rms_mm
-    assert st.n_reports == len(ts)
+    for lag in (0.08, 0.0, -0.035):  # behind the plan, on it, ahead of it
+        rep = [S(100.0 + tt, np.interp(tt - lag, t, x), np.interp(tt - lag, t, y)) for tt in ts]
+        st = tracking_stats(t, x, y, 100.0, rep)
+        assert st.lag_s == pytest.approx(lag, abs=0.003)
+        assert st.rms_at_lag_mm < 0.2 and (lag == 0.0 or st.rms_mm > 0.2)
+        assert st.n_reports == len(ts)
 
 
 def test_config_is_validated_by_name() -> None:
