@@ -26,6 +26,7 @@ import dataclasses
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +46,15 @@ from sim.scenes import load_scene
 SETS = ("dense", "repeat", "test", "dense+repeat", "raster")
 
 
+def run_context(path: Path, model_json: str) -> tuple[Any, Any, Any, Any]:
+    """A run's store, its scene, its configuration, and its `[model]` with the JSON's fields
+    changed."""
+    run = load(path)
+    scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
+    cfg = run_config_from_mapping(run.config)
+    return run, scene, cfg, dataclasses.replace(cfg.model, **json.loads(model_json))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run", type=Path)
@@ -58,11 +68,8 @@ def main() -> None:
     a = ap.parse_args()
     if a.max_steps < 1:
         ap.error("--max-steps must be at least 1")
-    run = load(a.run)
-    scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
-    cfg = run_config_from_mapping(run.config)
+    run, scene, cfg, model_config = run_context(a.run, a.model)
     lc = cfg.loop
-    model_config = dataclasses.replace(cfg.model, **json.loads(a.model))
     motion = model_config.motion_condition
     common = (lc.feature_radius_mm, lc.test_axes)
     test = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common)

@@ -313,15 +313,20 @@ def test_bad_min_speed_is_named(ms: float, match: str) -> None:
         Planner(Limits(), dataclasses.replace(SMALL, min_speed_mm_s=ms))
 
 
-def test_a_speed_floor_keeps_the_plan_moving_where_the_target_has_mass() -> None:
-    """`speed_floor_mm_s` penalises every knot below the floor: on a thin ring the plan
-    without it slows to about 35 mm/s (10th percentile of its speed away from the start and
-    the end), with a floor of 60 it keeps above 45, for almost the same KL measure."""
+def _thin_ring() -> TargetGrid:
+    """A ring of mass 40 mm in radius about the workspace's centre, about 4 mm wide."""
     g = TargetGrid(np.ones((40, 40)))
     xc, yc = g.centres()
     X, Y = np.meshgrid(xc, yc)
     d = np.abs(np.hypot(X - 72, Y - 72) - 40)
-    ring = TargetGrid(0.05 + np.exp(-(d**2) / 18.0))
+    return TargetGrid(0.05 + np.exp(-(d**2) / 18.0))
+
+
+def test_a_speed_floor_keeps_the_plan_moving_where_the_target_has_mass() -> None:
+    """`speed_floor_mm_s` penalises every knot below the floor: on a thin ring the plan
+    without it slows to about 35 mm/s (10th percentile of its speed away from the start and
+    the end), with a floor of 60 it keeps above 45, for almost the same KL measure."""
+    ring = _thin_ring()
     limits = Limits()
     q10, kl = {}, {}
     for floor in (0.0, 60.0):
@@ -339,11 +344,7 @@ def test_a_speed_ceiling_keeps_the_plan_in_a_band_of_speeds() -> None:
     with the floor alone races at up to about 110 mm/s (90th percentile of its speed away from
     the start and the end); with a ceiling of 75 as well it stays below 90 and keeps the floor,
     for a KL measure within a few per cent."""
-    g = TargetGrid(np.ones((40, 40)))
-    xc, yc = g.centres()
-    X, Y = np.meshgrid(xc, yc)
-    d = np.abs(np.hypot(X - 72, Y - 72) - 40)
-    ring = TargetGrid(0.05 + np.exp(-(d**2) / 18.0))
+    ring = _thin_ring()
     limits = Limits()
     q, kl = {}, {}
     for ceiling in (0.0, 75.0):
