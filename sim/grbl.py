@@ -356,9 +356,11 @@ class GrblEmulator:
         """A machine position on the step grid ($100, $101 steps/mm): GRBL's planner rounds every
         target to whole steps (`lround`, planner.c plan_buffer_line) and reports the step counters
         over steps/mm (report.c report_realtime_status, system.c
-        system_convert_array_steps_to_mpos)."""
+        system_convert_array_steps_to_mpos). A $100 or $101 of 0, which GRBL accepts and which
+        leaves that axis unable to move, is not emulated (`$100=0` is error:3 here); should one
+        come in with the settings, the axis stays continuous."""
         sx, sy = self.settings[100], self.settings[101]
-        return (_lround(x_mm * sx) / sx, _lround(y_mm * sy) / sy)
+        return (_lround(x_mm * sx) / sx if sx > 0 else x_mm, _lround(y_mm * sy) / sy if sy > 0 else y_mm)
 
     def _parser_position(self) -> tuple[float, float]:
         """Where G91 increments and G10 L20 start from: GRBL's parser keeps the programmed target

@@ -227,6 +227,9 @@ def test_positions_are_on_the_step_grid_and_increments_keep_the_unrounded_target
     host.run(0.5)
     assert host.g.machine_position_mm[0] == 40.0125  # lround(3200.984) = 3201 steps of 1/80 mm
     assert host.status()["x"] == 40.013  # reported to 3 decimals (report.c, N_DECIMAL_COORDVALUE_MM)
+    # GRBL accepts $100=0 (settings.c refuses only negative values) and the axis can no longer
+    # move; the emulator refuses it
+    assert host.command("$100=0") == ["error:3"]
 
 
 def test_jog_moves_at_the_limited_speed(host: Host) -> None:
