@@ -350,7 +350,8 @@ class Planner:
         f = self._fun(ca.vertcat(allpts[0, :].T, allpts[1, :].T))
         if speed_pen is not None:
             f = f + speed_pen
-        self._speed_pen_fn = ca.Function("speed_pen", [zsym], [speed_pen if speed_pen is not None else ca.MX(0)])
+        # None without a floor or a ceiling: `_value` then adds nothing
+        self._speed_pen_fn = None if speed_pen is None else ca.Function("speed_pen", [zsym], [speed_pen])
         self._points_fn = ca.Function("points", [zsym], [allpts])
         nlp = {"x": zsym, "f": f, "g": ca.vertcat(*g)}
         self._recorder = _Recorder()
@@ -656,8 +657,7 @@ class Planner:
 
     def _value(self, z: np.ndarray) -> float:
         pts = np.asarray(self._points_fn(z))
-        speed_terms = self.config.speed_floor_mm_s > 0 or self.config.speed_ceiling_mm_s > 0
-        pen = float(self._speed_pen_fn(z)) if speed_terms else 0.0
+        pen = float(self._speed_pen_fn(z)) if self._speed_pen_fn is not None else 0.0
         return self.objective.value(np.concatenate([pts[0], pts[1]])) + pen
 
     def initial_guesses(self, target: TargetGrid, P: np.ndarray, start: tuple[float, float],
