@@ -31,7 +31,7 @@ def main() -> None:
         seeds = sorted(k[3] for k in rs if k[:3] == (scene, protocol, arm))
         r = [rs[(scene, protocol, arm, s)] for s in seeds]
         fm = [float(x["feature_mse"]) for x in r]
-        ratio = [float(x["feature_mse"]) / float(rs[(scene, protocol, "random", s)]["feature_mse"]) for s, x in zip(seeds, r)]
+        ratio = [float(x["feature_mse"]) / float(rs[(scene, protocol, "random", s)]["feature_mse"]) for s, x in zip(seeds, r, strict=True)]
         print(f"| {scene} | {protocol} | {arm} | {1e4 * np.median(fm):.3f} | "
               f"{np.median([float(x['mean_speed_mm_s']) for x in r]):.0f} | {np.median([float(x['time_s']) for x in r]):.0f} | "
               f"{np.median([float(x['salience_auc']) for x in r]):.3f} | {', '.join(f'{v:.2f}' for v in ratio)} | {np.median(ratio):.2f} |")
