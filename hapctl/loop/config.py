@@ -69,6 +69,12 @@ class LoopConfig:
     """Directions of the test raster's lanes: "xy", a pass along x and one along y (a model
     conditioned on the sensor's velocity is scored in both directions; docs/science.md §8), or
     "x", the one pass along x that every run before it was scored on."""
+    test_noise: Literal["own", "run"] = "own"
+    """Noise stream of the simulated test pass: "own", a stream of its own (the test raster is a
+    pass of its own, with its own noise and drift), or "run", the stream the run itself reads
+    with, so that the test repeats the run's noise, glitches and drift walk reading for reading
+    and the run's model has learnt the test's drift (every run before this setting existed was
+    scored so; docs/science.md §19)."""
     feature_radius_mm: float = 5.0
     """Cells within this distance of an edge or object count as feature cells in the metrics (mm)."""
     tare_span_counts: float = 800.0
@@ -107,6 +113,7 @@ class LoopConfig:
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
         check(self.test_axes in ("x", "xy"), "loop.test_axes", "must be \"x\" or \"xy\"")
+        check(self.test_noise in ("own", "run"), "loop.test_noise", "must be \"own\" or \"run\"")
         check(self.lane_axes in ("x", "alternate"), "loop.lane_axes", "must be \"x\" or \"alternate\"")
         check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")

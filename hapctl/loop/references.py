@@ -30,7 +30,7 @@ import numpy as np
 from hapctl.errors import DataError
 from hapctl.loop.testset import TestSet, cache_dir, cache_key, scene_digest, sim_testset
 
-NOISE_SEED = 1  # the second pass's noise stream (any seed other than none)
+NOISE_SEED = 1  # the second pass's noise stream (neither the run's nor the test's, TEST_NOISE_SEED)
 CEILING_NOISE_SEED = 2
 
 
@@ -201,7 +201,8 @@ def cached_reference_levels(scene: Any, world_config: Any, seed: int, loop: Any,
         scene=scene_digest(scene), world=to_mapping(world_config) if world_config else None,
         seed=seed, lane=loop.test_lane_mm, speed=loop.test_speed_mm_s,
         radius=loop.feature_radius_mm, ceiling_lane=lane, steps=loop.ceiling_max_steps,
-        model=to_mapping(model_config), tare=tare.to_mapping(), format=2, **extra)
+        model=to_mapping(model_config), tare=tare.to_mapping(), test_noise=loop.test_noise,
+        format=3, **extra)
     folder = (directory or cache_dir()) / "levels"
     path = folder / f"{scene.name}-{seed}-{digest}.json"
     if path.exists():

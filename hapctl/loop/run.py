@@ -218,7 +218,7 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
     """Run `cfg.loop.strategy` on the lockstep simulator over `scene_spec`; returns the summary."""
     from hapctl.loop.engine import Components, Explorer, grid_axes, summary_of
     from hapctl.loop.plants import SimPlant
-    from hapctl.loop.testset import sim_testset
+    from hapctl.loop.testset import noise_stream, sim_testset
     from hapctl.model.train import OnlineTrainer
     from hapctl.runs import RunStore
     from sim.scenes import load_scene
@@ -253,7 +253,8 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
     try:
         progress.update(phase="test set")
         testset = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
-                              lc.feature_radius_mm, lc.test_axes)
+                              lc.feature_radius_mm, lc.test_axes,
+                              noise_seed=noise_stream(lc.test_noise))
         xs, ys = grid_axes(workspace, lc.entropy_cells)  # type: ignore[arg-type]
         gx, gy = np.meshgrid(xs, ys)
         features = fmap.sample(gx, gy, "salient", radius_mm=lc.feature_radius_mm)

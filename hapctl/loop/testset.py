@@ -5,6 +5,12 @@ unit: baselines and gains come from the seed) over a lawnmower path of `lane_mm`
 keeps every window of three consecutive readings with the true carriage position at the last
 of them. It is collected once per scene, seed and settings and cached as an .npz file.
 Counts are stored raw, so that each run normalises them with its own tare.
+
+The pass reads with its own noise stream (`[loop] test_noise = "own"`, `TEST_NOISE_SEED`). The
+run's World reads with the seed's main stream, and a pass on that stream (`"run"`, every run
+before the setting existed) repeats the run's noise, glitches and drift walk reading for
+reading: the run's model has then learnt the test pass's drift from its own samples
+(docs/science.md §19).
 """
 
 from __future__ import annotations
@@ -21,6 +27,22 @@ import numpy as np
 from hapctl.errors import DataError
 
 WINDOW = 3  # readings per training sample (the paper)
+TEST_NOISE_SEED = 3  # the test pass's noise stream; the references' passes use 1 and 2
+TEST_NOISE = ("own", "run")
+
+
+def noise_stream(test_noise: str) -> int | None:
+    """The World noise stream of the test pass for `[loop] test_noise`: its own
+    (`TEST_NOISE_SEED`), or None, the seed's main stream, which the run itself reads with."""
+    if test_noise not in TEST_NOISE:
+        raise DataError(f"test noise must be one of {', '.join(TEST_NOISE)}, got {test_noise!r}")
+    return TEST_NOISE_SEED if test_noise == "own" else None
+
+
+def stored_noise_stream(run_config: Any) -> int | None:
+    """`noise_stream` of a stored run's configuration (a mapping): runs from before
+    `[loop] test_noise` existed were scored on the run's own stream."""
+    return noise_stream(str(run_config.get("loop", {}).get("test_noise", "run")))
 
 
 @dataclass(frozen=True)
@@ -159,9 +181,10 @@ def cache_key(**parts: Any) -> str:
 
 def cached_sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float,
                        speed_mm_s: float, feature_radius_mm: float,
-                       directory: Path | None = None, noise_seed: int | None = None,
+                       directory: Path | None = None, noise_seed: int | None = TEST_NOISE_SEED,
                        offset_mm: float = 0.0, axis: str = "x") -> TestSet:
-    """`collect_sim_testset`, cached by scene content, seed and every setting that shapes it."""
+    """`collect_sim_testset`, cached by scene content, seed and every setting that shapes it.
+    `noise_seed=None` reads with the seed's main stream, the one a run of that seed reads with."""
     from hapctl.config import to_mapping
 
     extra: dict[str, Any] = {} if noise_seed is None and offset_mm == 0.0 else {
@@ -192,7 +215,7 @@ TEST_AXES = ("x", "xy")
 
 def sim_testset(scene: Any, world_config: Any, seed: int, lane_mm: float, speed_mm_s: float,
                 feature_radius_mm: float, axes: str = "xy", directory: Path | None = None,
-                noise_seed: int | None = None, offset_mm: float = 0.0) -> TestSet:
+                noise_seed: int | None = TEST_NOISE_SEED, offset_mm: float = 0.0) -> TestSet:
     """The test raster of `[loop] test_axes`: lanes along x (`"x"`, the paper's single raster), or
     a pass along x and one along y joined (`"xy"`): a model trained on paths run mostly one way
     is then scored in the other direction too. Each pass is cached by `cached_sim_testset`."""

@@ -361,7 +361,7 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
     mostly along x trains on the loop's test directions; the crossed raster shows whether its
     lead survives test data in directions it rarely moved in. `speed_mm_s` runs the rasters at
     another speed than the run's `[loop] test_speed_mm_s` (then `reported` is not comparable)."""
-    from hapctl.loop.testset import TestSet, cached_sim_testset
+    from hapctl.loop.testset import TestSet, cached_sim_testset, stored_noise_stream
 
     run, scene, cfg, model, tare = _final(path)
     lc = cfg.loop
@@ -373,7 +373,8 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
     out: dict[str, Any] = {"reported": float(run.episodes[-1].metrics.get("test_cond_mse_features", math.nan)),
                            "reported_axes": scored, "test_speed_mm_s": speed}
     passes = [cached_sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, speed,
-                                 lc.feature_radius_mm, axis=ax) for ax in ("x", axis)]
+                                 lc.feature_radius_mm, axis=ax, noise_seed=stored_noise_stream(run.config))
+              for ax in ("x", axis)]
     for name, ts in (("x", passes[0]), (axis, passes[1]), ("x" + axis, TestSet.join(passes))):
         out[f"feature_mse_{name}"] = _feature_mse(model, tare, ts)
     return out
@@ -387,7 +388,7 @@ def converged_test(path: str | Path, max_steps: int = 20_000) -> dict[str, Any]:
     model scored on the run's test set (feature cells and all of it). The online score must
     agree with the run's own figure (`reported`)."""
     from hapctl.loop.references import train_to_convergence
-    from hapctl.loop.testset import sim_testset
+    from hapctl.loop.testset import sim_testset, stored_noise_stream
 
     run, scene, cfg, online, tare = _final(path)
     lc = cfg.loop
@@ -396,7 +397,8 @@ def converged_test(path: str | Path, max_steps: int = 20_000) -> dict[str, Any]:
     x = np.concatenate([p[0] for p in parts])
     c = np.concatenate([p[1] for p in parts])
     axes = str(run.config.get("loop", {}).get("test_axes", "x"))
-    ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm, axes)
+    ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm, axes,
+                     noise_seed=stored_noise_stream(run.config))
     # the ceiling's 200-window blocks, smaller for a short run so that some are held out
     block = int(min(200, max(10, len(x) // 20)))
     model, steps = train_to_convergence(cfg.model, x, c, lc.seed, max_steps, block=block)

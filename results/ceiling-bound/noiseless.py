@@ -37,7 +37,7 @@ from training_sets import run_context  # the sibling script: a script's folder i
 
 from hapctl.loop.references import train_to_convergence
 from hapctl.loop.tare import Tare
-from hapctl.loop.testset import sim_testset
+from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model import conditional_mse
 from hapctl.runs import load
 from hapctl.study.diagnostics import model_from_checkpoint
@@ -58,7 +58,8 @@ def main() -> None:
     quiet = dataclasses.replace(cfg.sim, sensor=dataclasses.replace(
         cfg.sim.sensor, noise_counts=0.0, glitch_prob=0.0, drift_walk_counts=0.0))
     args = (lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm, lc.test_axes)
-    noisy, clean = sim_testset(scene, cfg.sim, *args), sim_testset(scene, quiet, *args)
+    stream = stored_noise_stream(run.config)  # the test pass the run was scored on
+    noisy, clean = sim_testset(scene, cfg.sim, *args, noise_seed=stream), sim_testset(scene, quiet, *args, noise_seed=stream)
     if not (np.array_equal(noisy.c, clean.c) and np.array_equal(noisy.feature, clean.feature)):
         raise SystemExit("error: the noiseless pass did not repeat the noisy pass's windows")
     tare = Tare.from_mapping(run.episodes[-1].alignment["tare"])

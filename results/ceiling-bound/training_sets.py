@@ -38,7 +38,7 @@ from hapctl.loop.references import (
 )
 from hapctl.loop.run import run_config_from_mapping
 from hapctl.loop.tare import Tare
-from hapctl.loop.testset import sim_testset
+from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model import conditional_mse
 from hapctl.runs import load
 from sim.scenes import load_scene
@@ -72,7 +72,8 @@ def main() -> None:
     lc = cfg.loop
     motion = model_config.motion_condition
     common = (lc.feature_radius_mm, lc.test_axes)
-    test = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common)
+    test = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, *common,
+                       noise_seed=stored_noise_stream(run.config))
     repeat, dense = reference_passes(scene, cfg.sim, lc.seed,
                                      dataclasses.replace(lc, ceiling_max_steps=a.max_steps))
     assert dense is not None  # ceiling_max_steps >= 1

@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from hapctl.loop.testset import sim_testset
+from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model.train import OnlineTrainer
 from hapctl.study.diagnostics import _conditions, _feature_mse, _final
 
@@ -33,7 +33,8 @@ def replay(run_dir: str, decay: float) -> dict[str, object]:
             if trainer.n_samples >= 16:
                 trainer.train_for(len(x[i:i + 50]) / 100.0)
     axes = str(run.config.get("loop", {}).get("test_axes", "x"))
-    ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm, axes)
+    ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm, axes,
+                     noise_seed=stored_noise_stream(run.config))
     trained = trainer.model
     trained.eval()
     return {"run": Path(run_dir).name, "ema_decay": decay, "steps": trainer.steps,

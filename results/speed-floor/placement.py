@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hapctl.loop.run import run_config_from_mapping
-from hapctl.loop.testset import cached_sim_testset
+from hapctl.loop.testset import cached_sim_testset, stored_noise_stream
 from hapctl.runs import load
 from sim.scenes import load_scene
 
@@ -38,7 +38,7 @@ def placement(store: Path) -> dict:
     counts = []
     for k, axis in enumerate("xy"):
         ts = cached_sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
-                                lc.feature_radius_mm, axis=axis)
+                                lc.feature_radius_mm, axis=axis, noise_seed=stored_noise_stream(run.config))
         windows = ts.conditions(True)[ts.feature][:, :2]
         along = np.abs(v[:, k]) > np.abs(v[:, 1 - k])
         near = cKDTree(c[along]).query_ball_point(windows, RADIUS_MM)

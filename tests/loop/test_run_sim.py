@@ -189,6 +189,38 @@ def test_a_run_with_a_moving_average_scores_and_stores_the_average(small_config,
         assert trained != pytest.approx(served, rel=1e-4)
 
 
+def test_a_run_is_scored_on_the_test_pass_its_test_noise_names(small_config, tmp_path) -> None:
+    """`[loop] test_noise`: every episode's figure is the model scored on the pass of that noise
+    stream, "own" (the default, the pass's own stream) or "run" (the run's own stream, the runs
+    before the setting), and the run stores which."""
+    from hapctl.loop.tare import Tare
+    from hapctl.loop.testset import TEST_NOISE_SEED, sim_testset, stored_noise_stream
+    from hapctl.model import conditional_mse
+    from hapctl.study.diagnostics import model_from_checkpoint
+    from sim.scenes import load_scene
+
+    scene = load_scene("leaf")
+    for test_noise, stream in (("own", TEST_NOISE_SEED), ("run", None)):
+        path = small_config("random", 300.0, seed=5)
+        path.write_text(path.read_text().replace("[loop]\n", f'[loop]\ntest_noise = "{test_noise}"\n'))
+        cfg = load_run_config(path)
+        run_sim("leaf", cfg, tmp_path / test_noise, quiet=True)
+        run = load(tmp_path / test_noise)
+        assert stored_noise_stream(run.config) == stream
+        lc = cfg.loop
+        passes = {s: sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
+                                 lc.feature_radius_mm, lc.test_axes, noise_seed=s)
+                  for s in (TEST_NOISE_SEED, None)}
+        ep = run.episodes[-1]
+        model = model_from_checkpoint(ep.checkpoint or b"", "the last episode")
+        scored = {s: float(conditional_mse(model, ts.x(Tare.from_mapping(ep.alignment["tare"]).normalise),
+                                           ts.conditions(cfg.model.motion_condition)))
+                  for s, ts in passes.items()}
+        other = None if stream is not None else TEST_NOISE_SEED
+        assert scored[stream] == pytest.approx(ep.metrics["test_cond_mse"], rel=1e-6)
+        assert scored[other] != pytest.approx(ep.metrics["test_cond_mse"], rel=1e-4)
+
+
 @pytest.mark.slow
 def test_target_power_tempers_the_planned_target(small_config, tmp_path) -> None:
     """Two runs of one seed, the paper's target and a tempered one (power 3): episode 0 is the

@@ -74,3 +74,39 @@ def test_sim_testset_xy_is_the_x_pass_and_a_y_pass(tmp_path) -> None:
     assert xy.feature.any() and len(xy) > 1.8 * len(x)
     with pytest.raises(DataError, match="test axes must be"):
         sim_testset(*args, "yx", directory=tmp_path)
+
+
+def test_the_test_pass_reads_with_its_own_noise_not_the_runs() -> None:
+    """A run's World and a test pass's World of the same seed are the same unit. With
+    `test_noise = "run"` the pass reads the run's noise stream reading for reading (the runs
+    before the setting: the model then knew the test's drift walk); with "own" (the default) its
+    noise is independent of the run's."""
+    from hapctl.loop.config import LoopConfig
+    from hapctl.loop.testset import TEST_NOISE_SEED, noise_stream, stored_noise_stream
+    from sim.scenes import load_scene
+    from sim.sensor import SkinLoad
+    from sim.world import World
+
+    assert LoopConfig().test_noise == "own" and noise_stream("own") == TEST_NOISE_SEED
+    assert noise_stream("run") is None
+    assert stored_noise_stream({"loop": {}}) is None  # a run stored before the setting
+    assert stored_noise_stream({"loop": {"test_noise": "own"}}) == TEST_NOISE_SEED
+    with pytest.raises(DataError, match="test noise must be one of own, run"):
+        noise_stream("fresh")
+
+    def readings(noise_seed: int | None) -> tuple[np.ndarray, np.ndarray]:
+        world = World(load_scene("leaf"), seed=4, noise_seed=noise_seed)
+        try:  # out of contact: the baseline, the drift and the noise only
+            counts = [world.sensor.sample(SkinLoad.empty(), 0.01 * k)[0] for k in range(1, 2001)]
+            return world.sensor.baseline, np.stack(counts).astype(float)
+        finally:
+            world.close()
+
+    unit, run = readings(None)
+    (unit_same, same), (unit_own, own) = readings(noise_stream("run")), readings(noise_stream("own"))
+    np.testing.assert_array_equal(unit_same, unit)
+    np.testing.assert_array_equal(unit_own, unit)  # the same BioTac unit
+    np.testing.assert_array_equal(same, run)
+    a, b = np.diff(run, axis=0).ravel(), np.diff(own, axis=0).ravel()  # the noise, its drift removed
+    assert np.corrcoef(a, np.diff(same, axis=0).ravel())[0, 1] == pytest.approx(1.0)
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.05
