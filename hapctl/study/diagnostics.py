@@ -128,7 +128,9 @@ def latent_kl(model: Any, x: np.ndarray, c: np.ndarray) -> float:
         return float(kl_to_standard_normal(mu, logvar_z).mean())
 
 
-def _conditions(samples: dict[str, np.ndarray], motion: bool) -> tuple[np.ndarray, np.ndarray]:
+def sample_conditions(samples: dict[str, np.ndarray], motion: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(x, c) of an episode's usable samples as the trainer takes them: c is the position, and
+    for a motion-conditioned model (`motion`) the velocity beside it."""
     usable = samples["usable"] if "usable" in samples else samples["flags"] == 0
     c = samples["c"]
     if motion:
@@ -192,7 +194,7 @@ def diagnose_run(path: str | Path, feature_radius_mm: float = 5.0) -> list[dict[
         prev_occ = occ
         model = model_from_checkpoint(ep.checkpoint, f"episode {ep.index}") if ep.checkpoint else None
         motion = bool(model is not None and model.config.motion_condition)
-        x, c = _conditions(ep.samples, motion)
+        x, c = sample_conditions(ep.samples, motion)
         if model is not None and len(x):
             row["latent_kl_nats"] = latent_kl(model, x, c)
             if prev_model is not None and old_x:
@@ -258,7 +260,7 @@ def by_arm(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _final(path: str | Path) -> tuple[Any, Any, Any, Any, Any]:
+def load_sim_run(path: str | Path) -> tuple[Any, Any, Any, Any, Any]:
     """(run, scene, run config, final model, final tare) of a simulated run stored at `path`."""
     from hapctl.loop.run import run_config_from_mapping
     from hapctl.loop.tare import Tare
@@ -337,7 +339,7 @@ def truth_labels(path: str | Path, truth: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _feature_mse(model: Any, tare: Any, ts: Any) -> float:
+def feature_mse(model: Any, tare: Any, ts: Any) -> float:
     """Feature-cell conditional MSE of `model` on the test set `ts`."""
     from hapctl.model.evaluate import conditional_mse
 
@@ -350,7 +352,7 @@ def _scores(model: Any, tare: Any, ts: Any) -> tuple[float, float]:
     from hapctl.model.evaluate import conditional_mse
 
     x, c = ts.x(tare.normalise), ts.conditions(model.config.motion_condition)
-    return _feature_mse(model, tare, ts), float(conditional_mse(model, x, c))
+    return feature_mse(model, tare, ts), float(conditional_mse(model, x, c))
 
 
 def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = None) -> dict[str, Any]:
@@ -363,7 +365,7 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
     another speed than the run's `[loop] test_speed_mm_s` (then `reported` is not comparable)."""
     from hapctl.loop.testset import TestSet, cached_sim_testset, stored_noise_stream
 
-    run, scene, cfg, model, tare = _final(path)
+    run, scene, cfg, model, tare = load_sim_run(path)
     lc = cfg.loop
     speed = lc.test_speed_mm_s if speed_mm_s is None else float(speed_mm_s)
     if not (math.isfinite(speed) and speed > 0):
@@ -376,7 +378,7 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
                                  lc.feature_radius_mm, axis=ax, noise_seed=stored_noise_stream(run.config))
               for ax in ("x", axis)]
     for name, ts in (("x", passes[0]), (axis, passes[1]), ("x" + axis, TestSet.join(passes))):
-        out[f"feature_mse_{name}"] = _feature_mse(model, tare, ts)
+        out[f"feature_mse_{name}"] = feature_mse(model, tare, ts)
     return out
 
 
@@ -390,10 +392,10 @@ def converged_test(path: str | Path, max_steps: int = 20_000) -> dict[str, Any]:
     from hapctl.loop.references import train_to_convergence
     from hapctl.loop.testset import sim_testset, stored_noise_stream
 
-    run, scene, cfg, online, tare = _final(path)
+    run, scene, cfg, online, tare = load_sim_run(path)
     lc = cfg.loop
     motion = bool(cfg.model.motion_condition)
-    parts = [_conditions(ep.samples, motion) for ep in run.episodes]
+    parts = [sample_conditions(ep.samples, motion) for ep in run.episodes]
     x = np.concatenate([p[0] for p in parts])
     c = np.concatenate([p[1] for p in parts])
     axes = str(run.config.get("loop", {}).get("test_axes", "x"))

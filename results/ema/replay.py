@@ -19,15 +19,15 @@ from pathlib import Path
 
 from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model.train import OnlineTrainer
-from hapctl.study.diagnostics import _conditions, _feature_mse, _final
+from hapctl.study.diagnostics import feature_mse, load_sim_run, sample_conditions
 
 
 def replay(run_dir: str, decay: float) -> dict[str, object]:
-    run, scene, cfg, _online, tare = _final(run_dir)
+    run, scene, cfg, _online, tare = load_sim_run(run_dir)
     lc = cfg.loop
     trainer = OnlineTrainer(cfg.model.replace(ema_decay=decay), seed=lc.seed)
     for ep in run.episodes:
-        x, c = _conditions(ep.samples, bool(cfg.model.motion_condition))
+        x, c = sample_conditions(ep.samples, bool(cfg.model.motion_condition))
         for i in range(0, len(x), 50):
             trainer.add(x[i:i + 50], c[i:i + 50])
             if trainer.n_samples >= 16:
@@ -39,8 +39,8 @@ def replay(run_dir: str, decay: float) -> dict[str, object]:
     trained.eval()
     return {"run": Path(run_dir).name, "ema_decay": decay, "steps": trainer.steps,
             "reported": float(run.episodes[-1].metrics["test_cond_mse_features"]),
-            "trained": _feature_mse(trained, tare, ts),
-            "served": _feature_mse(trainer.served_model, tare, ts)}
+            "trained": feature_mse(trained, tare, ts),
+            "served": feature_mse(trainer.served_model, tare, ts)}
 
 
 if __name__ == "__main__":

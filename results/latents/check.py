@@ -19,7 +19,7 @@ from hapctl.loop.engine import grid_axes
 from hapctl.model import entropy_map, latents_from_data, target_from_entropy
 from hapctl.model.entropy import prior_latents
 from hapctl.runs import load
-from hapctl.study.diagnostics import _conditions, latent_kl, model_from_checkpoint
+from hapctl.study.diagnostics import latent_kl, model_from_checkpoint, sample_conditions
 
 
 def tv(p: np.ndarray, q: np.ndarray) -> float:
@@ -34,7 +34,7 @@ def main(path: Path) -> None:
     print("|---|---|---|---|---|")
     for ep, nxt in zip(run.episodes[:-1], run.episodes[1:], strict=True):
         model = model_from_checkpoint(ep.checkpoint or b"", f"episode {ep.index}")
-        x, c = _conditions(ep.samples, model.config.motion_condition)
+        x, c = sample_conditions(ep.samples, model.config.motion_condition)
         dim = model.config.latent_dim
         target = {name: target_from_entropy(entropy_map(model, xs, ys, z), floor=0.05) for name, z in (
             ("round", latents_from_data(model, x, c, 8, rng)), ("prior", prior_latents(8, dim, rng)),
