@@ -4,6 +4,11 @@ and test. Per-seed feature-cell MSE, its ratios, and the ratio on the error abov
 (`(1 - explained_features)` of the arm over the random walk's; docs/science.md §14).
 
     python results/one_change.py results/target-power "power 2"   # from the project's root
+    python results/one_change.py FOLDER NAME BASE   # BASE: the default's studies, both strategies
+
+Without BASE the default is §12's (`speed-floor/fine`, `speed-floor/random`), scored on the test
+pass of its time (`[loop] test_noise = "run"`, docs/science.md §19); a change run on the test
+pass of its own compares with `test-noise`, the default run again so.
 """
 
 import csv
@@ -26,8 +31,8 @@ def rows(arms: dict[str, tuple[Path, str]]) -> dict[tuple[str, str, str, int], d
     return out
 
 
-def table(folder: Path, name: str) -> None:
-    arms = {name: (folder, "active"), **BASE}
+def table(folder: Path, name: str, base: dict[str, tuple[Path, str]] = BASE) -> None:
+    arms = {name: (folder, "active"), **base}
     rs = rows(arms)
     if not any(k[2] == name for k in rs):
         sys.exit(f"error: {folder}: no study of the active strategy in its subfolders (*/results.csv)")
@@ -50,6 +55,8 @@ def table(folder: Path, name: str) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
-        sys.exit("usage: python results/one_change.py FOLDER NAME  (FOLDER holds the arm's studies)")
-    table(Path(sys.argv[1]), sys.argv[2])
+    if len(sys.argv) not in (3, 4):
+        sys.exit("usage: python results/one_change.py FOLDER NAME [BASE]  (FOLDER holds the arm's studies, "
+                 "BASE the default's, both strategies)")
+    base = BASE if len(sys.argv) == 3 else {"default": (Path(sys.argv[3]), "active"), "random": (Path(sys.argv[3]), "random")}
+    table(Path(sys.argv[1]), sys.argv[2], base)
