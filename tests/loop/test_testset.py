@@ -81,6 +81,7 @@ def test_the_test_pass_reads_with_its_own_noise_not_the_runs() -> None:
     `test_noise = "run"` the pass reads the run's noise stream reading for reading (the runs
     before the setting: the model then knew the test's drift walk); with "own" (the default) its
     noise is independent of the run's."""
+    from hapctl.config import ConfigError
     from hapctl.loop.config import LoopConfig
     from hapctl.loop.testset import TEST_NOISE_SEED, noise_stream, stored_noise_stream
     from sim.scenes import load_scene
@@ -93,6 +94,8 @@ def test_the_test_pass_reads_with_its_own_noise_not_the_runs() -> None:
     assert stored_noise_stream({"loop": {"test_noise": "own"}}) == TEST_NOISE_SEED
     with pytest.raises(DataError, match="test noise must be one of own, run"):
         noise_stream("fresh")
+    with pytest.raises(ConfigError, match=r'loop\.test_noise: must be "own" or "run"'):
+        LoopConfig(test_noise="fresh")  # type: ignore[arg-type]
 
     def readings(noise_seed: int | None) -> tuple[np.ndarray, np.ndarray]:
         world = World(load_scene("leaf"), seed=4, noise_seed=noise_seed)
