@@ -27,6 +27,7 @@ pytestmark = pytest.mark.pty
 HAPCTL = str(Path(sys.executable).parent / "hapctl")
 STATUS_RE = re.compile(r"<(?P<state>[A-Za-z]+(:\d)?)\|MPos:(?P<x>-?[\d.]+),(?P<y>-?[\d.]+),(?P<z>-?[\d.]+)\|Bf:(?P<bf>\d+),(?P<rx>\d+)\|FS:(?P<f>\d+),\d+(\|WCO:(?P<wx>-?[\d.]+),(?P<wy>-?[\d.]+),-?[\d.]+)?")
 ACCEL = 500.0
+STEP_MM = 1 / 40.0  # the emulator's $100 and $101: MPos is reported in whole steps (sim/grbl.py)
 
 
 def decode_bridge(data: bytes) -> tuple[list[tuple[int, int, tuple[int, ...]]], int, bytes]:
@@ -445,8 +446,9 @@ def test_jog_cancel_stops_within_the_deceleration_distance(vrig: VirtualRigClien
     assert decel, during
     for s in decel:
         v = s["f"] / 60.0
-        # From a report at speed v the carriage stops exactly v^2 / 2a further on.
-        assert s["x"] - final["x"] == pytest.approx(v * v / (2 * ACCEL), abs=0.02)
+        # From a report at speed v the carriage stops exactly v^2 / 2a further on; each of the
+        # two reports is rounded to the step grid, so their difference is off by up to a step.
+        assert s["x"] - final["x"] == pytest.approx(v * v / (2 * ACCEL), abs=0.02 + STEP_MM)
     assert vrig.command("$J=G91X1F1000")[-1] == "ok"  # jogging works again
     vrig.wait_idle()
 
