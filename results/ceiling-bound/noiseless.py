@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from training_sets import run_context  # the sibling script: a script's folder is on sys.path
+from training_sets import parse_run, run_arguments  # the sibling script (its folder is on sys.path)
 
 from hapctl.loop.references import train_to_convergence
 from hapctl.loop.tare import Tare
@@ -45,14 +45,9 @@ from hapctl.study.diagnostics import model_from_checkpoint
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run", type=Path)
-    ap.add_argument("--model", default="{}", help="JSON of [model] fields to change")
-    ap.add_argument("--max-steps", type=int, default=20_000, help="at least 1")
+    run_arguments(ap)
     ap.add_argument("--score", type=Path, nargs="+", default=[], help="runs whose final models to score")
-    a = ap.parse_args()
-    if a.max_steps < 1:
-        ap.error("--max-steps must be at least 1")
-    run, scene, cfg, model_config = run_context(a.run, a.model)
+    a, run, scene, cfg, model_config = parse_run(ap)
     lc = cfg.loop
     motion = model_config.motion_condition
     quiet = dataclasses.replace(cfg.sim, sensor=dataclasses.replace(

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from hapctl.errors import DataError
 from hapctl.loop.references import (
     CEILING_NOISE_SEED,
     compute_levels,
@@ -46,6 +47,24 @@ from sim.scenes import load_scene
 SETS = ("dense", "repeat", "test", "dense+repeat", "raster")
 
 
+def run_arguments(ap: argparse.ArgumentParser) -> None:
+    """The arguments of both scripts of this folder: RUN, `--model`, `--max-steps`."""
+    ap.add_argument("run", type=Path)
+    ap.add_argument("--model", default="{}", help="JSON of [model] fields to change")
+    ap.add_argument("--max-steps", type=int, default=20_000, help="at least 1")
+
+
+def parse_run(ap: argparse.ArgumentParser) -> tuple[argparse.Namespace, Any, Any, Any, Any]:
+    """The parsed arguments and `run_context` of their RUN and `--model`."""
+    a = ap.parse_args()
+    if a.max_steps < 1:
+        ap.error("--max-steps must be at least 1")
+    try:
+        return (a, *run_context(a.run, a.model))
+    except (DataError, ValueError, TypeError) as exc:  # no such run, or a bad --model
+        ap.error(str(exc))
+
+
 def run_context(path: Path, model_json: str) -> tuple[Any, Any, Any, Any]:
     """A run's store, its scene, its configuration, and its `[model]` with the JSON's fields
     changed."""
@@ -57,18 +76,13 @@ def run_context(path: Path, model_json: str) -> tuple[Any, Any, Any, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run", type=Path)
+    run_arguments(ap)
     ap.add_argument("train", choices=SETS)
-    ap.add_argument("--model", default="{}", help="JSON of [model] fields to change")
     ap.add_argument("--tare", choices=("loop", "range"), default="loop")
-    ap.add_argument("--max-steps", type=int, default=20_000, help="at least 1")
     ap.add_argument("--lane", type=float, default=3.0,
                     help="lane spacing of `raster` (mm): a raster in the test's directions and speed, "
                          "its own noise stream, lanes offset by half a spacing")
-    a = ap.parse_args()
-    if a.max_steps < 1:
-        ap.error("--max-steps must be at least 1")
-    run, scene, cfg, model_config = run_context(a.run, a.model)
+    a, run, scene, cfg, model_config = parse_run(ap)
     lc = cfg.loop
     motion = model_config.motion_condition
     common = (lc.feature_radius_mm, lc.test_axes)
