@@ -7,9 +7,9 @@ from typing import Literal
 
 from hapctl.config import check
 
-Strategy = Literal["active", "epistemic", "uniform", "random", "raster"]
-STRATEGIES: tuple[str, ...] = ("active", "epistemic", "uniform", "random", "raster")
-ERGODIC: tuple[str, ...] = ("active", "epistemic", "uniform")  # planned by the ergodic planner
+Strategy = Literal["active", "epistemic", "information", "uniform", "random", "raster"]
+STRATEGIES: tuple[str, ...] = ("active", "epistemic", "information", "uniform", "random", "raster")
+ERGODIC: tuple[str, ...] = ("active", "epistemic", "information", "uniform")  # planned by the ergodic planner
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,10 @@ class LoopConfig:
     strategy: Strategy = "active"
     """active: plan on the entropy of the decoder's output (the paper; aleatoric: high where the
     signal is irreducibly variable); epistemic: plan on the model's own uncertainty, the spread of
-    its prediction over dropout masks (high where data is missing); uniform: ergodic coverage of a
+    its prediction over dropout masks (high where data is missing); information: plan on the
+    expected information gain of a reading, 0.5 log(1 + spread / predicted noise variance)
+    (`hapctl.model.information_map`: the epistemic spread measured against the aleatoric noise);
+    uniform: ergodic coverage of a
     uniform target (the same machinery without the model's feedback); random: a random walk;
     raster: a lawnmower path."""
     budget_mm: float = 20_000.0
@@ -40,11 +43,11 @@ class LoopConfig:
     latents: int = 8
     """Latent vectors averaged in each entropy map (drawn from the preceding round's data)."""
     epistemic_passes: int = 16
-    """Dropout masks whose spread makes the `epistemic` strategy's map."""
+    """Dropout masks whose spread makes the `epistemic` and `information` strategies' maps."""
     exploration_floor: float = 0.05
     """Least share of the target's mass on the low-entropy part of the scene."""
     target_power: float = 1.0
-    """Tempering of the target (`active`, `epistemic`): the shifted map is raised to this power
+    """Tempering of the target (`active`, `epistemic`, `information`): the shifted map is raised to this power
     before it is normalised. 1 is the paper's target; above 1 the mass gathers on the cells the
     model is least sure of (docs/science.md §10)."""
     target_allocation: Literal["entropy", "neyman"] = "entropy"

@@ -230,11 +230,12 @@ class Explorer:
 
     def current_target(self, x_recent: np.ndarray | None, c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """(target, entropy) on the entropy grid: the target from the model's entropy map for
-        `active`, from its epistemic map for `epistemic`, uniform else; the entropy map always
-        (the salience of what the model has learned)."""
+        `active`, from its epistemic map for `epistemic`, from the two for `information`,
+        uniform else; the entropy map always (the salience of what the model has learned)."""
         from hapctl.model import (
             entropy_map,
             epistemic_map,
+            information_map,
             latents_from_data,
             neyman_target,
             target_from_entropy,
@@ -250,10 +251,12 @@ class Explorer:
                 if self.cfg.target_allocation == "neyman":
                     return neyman_target(ent, model.config.data_dim, floor=floor), ent
                 return target_from_entropy(ent, floor=floor, power=power), ent
-            if self.cfg.strategy == "epistemic":
+            if self.cfg.strategy in ("epistemic", "information"):
                 seed = int(self.rng.integers(2**31))
                 spread = epistemic_map(model, self.xs, self.ys, self.cfg.epistemic_passes, seed,
                                        tick=self.plant.service)
+                if self.cfg.strategy == "information":
+                    spread = information_map(ent, spread, model.config.data_dim)
                 return target_from_entropy(spread, floor=floor, power=power), ent
         return uniform_target(ent.shape), ent
 

@@ -99,6 +99,12 @@ class RunConfig:
     planner: Any = field(default_factory=_default_planner)
     sim: Any = field(default_factory=_default_world)
 
+    def __post_init__(self) -> None:
+        dropout = getattr(self.model, "dropout", None)
+        if self.loop.strategy in ("epistemic", "information") and dropout == 0.0:
+            raise ConfigError(f"loop.strategy {self.loop.strategy!r} plans on the spread of the model's "
+                              "prediction over dropout masks: it needs [model] dropout > 0")
+
     def to_mapping(self) -> dict[str, Any]:
         return {name: to_mapping(getattr(self, name)) for name in ("loop", "model", "align",
                                                                    "planner", "sim")}

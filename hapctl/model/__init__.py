@@ -18,6 +18,7 @@ _LAZY = {
     "load_model": "hapctl.model.train",
     "entropy_map": "hapctl.model.entropy",
     "epistemic_map": "hapctl.model.entropy",
+    "information_map": "hapctl.model.entropy",
     "latents_from_data": "hapctl.model.entropy",
     "prior_latents": "hapctl.model.entropy",
     "target_from_entropy": "hapctl.model.entropy",

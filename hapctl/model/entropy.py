@@ -259,6 +259,33 @@ def epistemic_map(model: CVAE, xs_mm: np.ndarray, ys_mm: np.ndarray, passes: int
     return var.mean(dim=1).numpy().reshape(k, ys.size * xs.size).mean(axis=0).reshape(ys.size, xs.size)
 
 
+def information_map(entropy: np.ndarray, spread: np.ndarray, dim: int) -> np.ndarray:
+    """The expected information gain of one reading at each cell, nats per value: 0.5 log(1 +
+    s / sigma^2), where s is the epistemic spread (`epistemic_map`: the variance of the
+    prediction over dropout masks) and sigma^2 the decoder's predicted noise variance per value,
+    from the entropy map (`entropy_map`: H = dim / 2 log(2 pi e sigma^2) for N(mu, sigma^2 I_dim),
+    so sigma^2 is the geometric mean of the values' variances). For a Gaussian likelihood this
+    is the mutual information between a new reading and the model's mean (BALD, Houlsby et al.
+    2011, "Bayesian active learning for classification and preference learning", for a regression
+    output): high where the model is unsure of its mean relative to the noise, so it leaves the
+    cells where the spread merely follows an irreducible noise. Both maps are averages over the
+    57 values (and over latents and headings), so this is the gain of a value of average noise
+    and spread, not the sum of the values' gains."""
+    h = np.asarray(entropy, dtype=np.float64)
+    s = np.asarray(spread, dtype=np.float64)
+    if h.ndim != 2 or h.size == 0 or s.shape != h.shape:
+        raise DataError(f"entropy and spread maps must be non-empty 2-d arrays of one shape, got "
+                        f"{h.shape} and {s.shape}")
+    if not (np.all(np.isfinite(h)) and np.all(np.isfinite(s))):
+        raise DataError("entropy or spread map contains NaN or infinity")
+    if np.any(s < 0.0):
+        raise DataError(f"the spread map holds variances, so it cannot be negative (least {s.min():.3g})")
+    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
+        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
+    log_var = 2.0 * h / dim - math.log(2.0 * math.pi * math.e)
+    return 0.5 * np.log1p(s * np.exp(-log_var))
+
+
 def uniform_target(shape: tuple[int, int]) -> np.ndarray:
     """The first round's target: equal mass on every cell (sums to 1)."""
     ny, nx = shape

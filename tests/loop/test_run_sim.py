@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hapctl.cli import main
+from hapctl.loop.config import STRATEGIES
 from hapctl.loop.run import load_run_config, run_sim
 from hapctl.runs import load, read_raw
 
@@ -50,7 +51,7 @@ def test_short_active_run_stores_everything(small_config, tmp_path) -> None:
     assert 0.9 <= summary["duty_cycle"] <= 1.0
 
 
-@pytest.mark.parametrize("strategy", ["active", "uniform", "random", "raster"])
+@pytest.mark.parametrize("strategy", STRATEGIES)
 def test_labels_match_the_truth_on_every_episode(strategy, small_config, tmp_path) -> None:
     """Every episode (at least three) of every strategy: the reported label error (aligned
     positions of the training samples against where the carriage truly was when each reading
@@ -285,6 +286,19 @@ def test_a_bad_target_allocation_is_named(text, needles, tmp_path, capsys) -> No
     code = main(["sim", "run", "--out", str(tmp_path / "r"), "--config", str(bad)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and all(n in err[0] for n in needles), err
+
+
+@pytest.mark.parametrize("strategy", ["epistemic", "information"])
+def test_a_dropout_free_model_is_refused_for_the_spread_strategies(strategy, tmp_path, capsys) -> None:
+    """The two strategies that plan on the spread over dropout masks say so before the run
+    starts, not after its first episode."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model]\ndropout = 0.0\n")
+    code = main(["sim", "run", "--out", str(tmp_path / "r"), "--no-report", "--config", str(bad),
+                 "--strategy", strategy])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and strategy in err[0] and "dropout > 0" in err[0], err
+    assert not (tmp_path / "r").exists()
 
 
 def test_a_min_speed_beyond_the_plan_limits_is_named(small_config, tmp_path, capsys) -> None:

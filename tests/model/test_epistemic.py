@@ -1,19 +1,22 @@
 """The epistemic map (spread of the prediction over dropout masks) against the paper's entropy
 (aleatoric): on a field whose left half is noisy and densely sampled and whose right half is
 quiet and barely sampled, the entropy is high on the left (the noise is irreducible), the
-epistemic spread high on the right (the model has seen little there)."""
+epistemic spread high on the right (the model has seen little there). The information map
+(the spread against the noise) is high on the right too, more sharply than the spread."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from hapctl.errors import ConfigError
+from hapctl.errors import ConfigError, DataError
 from hapctl.model.config import ModelConfig
 from hapctl.model.entropy import (
     cell_centres,
     entropy_map,
     epistemic_map,
+    gaussian_entropy,
+    information_map,
     latents_from_data,
     target_from_entropy,
 )
@@ -67,3 +70,39 @@ def test_epistemic_map_is_repeatable_and_leaves_the_model_alone(trained) -> None
     assert not np.array_equal(a, epistemic_map(tr.model, GRID, GRID, passes=4, seed=8))
     with pytest.raises(ConfigError, match="passes"):
         epistemic_map(tr.model, GRID, GRID, passes=1)
+
+
+def test_the_information_map_measures_the_spread_against_the_noise(trained) -> None:
+    """On the field above the gain of a reading is higher on the quiet, barely sampled right
+    than on the noisy, densely sampled left, by more than the spread alone says: the same
+    spread is worth less where the model predicts more noise."""
+    tr, x, c = trained
+    left = GRID < 72.5
+    z = latents_from_data(tr.model, x, c, 8, np.random.default_rng(0))
+    h = entropy_map(tr.model, GRID, GRID, z)
+    e = epistemic_map(tr.model, GRID, GRID, passes=16, seed=1)
+    info = information_map(h, e, tr.model.config.data_dim)
+    assert info.shape == h.shape and np.all(info >= 0)
+    spread_ratio = np.median(e[:, ~left]) / np.median(e[:, left])
+    info_ratio = np.median(info[:, ~left]) / np.median(info[:, left])
+    assert info_ratio > 1.2 * spread_ratio  # 2.36 against 1.69 measured at 800 steps
+    assert target_from_entropy(info)[:, ~left].sum() > target_from_entropy(e)[:, ~left].sum()
+
+
+def test_the_information_map_has_the_gaussian_answer() -> None:
+    """Known answers: a spread equal to the noise variance gains 0.5 log 2 nats per value, a
+    spread of three times it 0.5 log 4, no spread nothing, whatever the noise's level."""
+    dim = 57
+    var = np.array([[1e-4, 1e-2], [2.5e-3, 4e-6]])
+    h = gaussian_entropy(np.log(var), dim)
+    np.testing.assert_allclose(information_map(h, var, dim), 0.5 * np.log(2.0), rtol=1e-9)
+    np.testing.assert_allclose(information_map(h, 3 * var, dim), 0.5 * np.log(4.0), rtol=1e-9)
+    assert np.all(information_map(h, np.zeros_like(var), dim) == 0.0)
+    with pytest.raises(DataError, match="one shape"):
+        information_map(h, var[:1], dim)
+    with pytest.raises(DataError, match="negative"):
+        information_map(h, -var, dim)
+    with pytest.raises(DataError, match="NaN"):
+        information_map(np.full_like(h, np.nan), var, dim)
+    with pytest.raises(ConfigError, match="dim"):
+        information_map(h, var, 0)
