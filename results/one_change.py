@@ -1,16 +1,18 @@
-"""One controlled change to the loop's default, active only, against the default
-(`speed-floor/fine`) and the random walk (`speed-floor/random`): the same scenes, seeds, budgets
-and test. Per-seed feature-cell MSE, its ratios, and the ratio on the error above the noise floor
+"""One controlled change to the loop's default, active only (or the strategy `--strategy`
+names), against the default (`speed-floor/fine`) and the random walk (`speed-floor/random`): the
+same scenes, seeds, budgets and test. Per-seed feature-cell MSE, its ratios, and the ratio on the error above the noise floor
 (`(1 - explained_features)` of the arm over the random walk's; docs/science.md §14).
 
     python results/one_change.py results/target-power "power 2"   # from the project's root
     python results/one_change.py FOLDER NAME BASE   # BASE: the default's studies, both strategies
+    python results/one_change.py results/information information results/test-noise --strategy information
 
 Without BASE the default is §12's (`speed-floor/fine`, `speed-floor/random`), scored on the test
 pass of its time (`[loop] test_noise = "run"`, docs/science.md §19); a change run on the test
 pass of its own compares with `test-noise`, the default run again so.
 """
 
+import argparse
 import csv
 import sys
 from pathlib import Path
@@ -31,11 +33,11 @@ def rows(arms: dict[str, tuple[Path, str]]) -> dict[tuple[str, str, str, int], d
     return out
 
 
-def table(folder: Path, name: str, base: dict[str, tuple[Path, str]] = BASE) -> None:
-    arms = {name: (folder, "active"), **base}
+def table(folder: Path, name: str, base: dict[str, tuple[Path, str]] = BASE, strategy: str = "active") -> None:
+    arms = {name: (folder, strategy), **base}
     rs = rows(arms)
     if not any(k[2] == name for k in rs):
-        sys.exit(f"error: {folder}: no study of the active strategy in its subfolders (*/results.csv)")
+        sys.exit(f"error: {folder}: no study of the {strategy} strategy in its subfolders (*/results.csv)")
     print(f"| scene | protocol | {name} (1e-4) | default | {name} / default | {name} / random | median | "
           "above the floor / random, median | speed (mm/s) | AUC |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -55,8 +57,11 @@ def table(folder: Path, name: str, base: dict[str, tuple[Path, str]] = BASE) -> 
 
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (3, 4):
-        sys.exit("usage: python results/one_change.py FOLDER NAME [BASE]  (FOLDER holds the arm's studies, "
-                 "BASE the default's, both strategies)")
-    base = BASE if len(sys.argv) == 3 else {"default": (Path(sys.argv[3]), "active"), "random": (Path(sys.argv[3]), "random")}
-    table(Path(sys.argv[1]), sys.argv[2], base)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("folder", type=Path, help="the arm's studies (in its subfolders)")
+    ap.add_argument("name", help="the arm's name in the table")
+    ap.add_argument("base", type=Path, nargs="?", help="the default's studies, both strategies")
+    ap.add_argument("--strategy", default="active", help="the arm's strategy (default: active)")
+    a = ap.parse_args()
+    base = BASE if a.base is None else {"default": (a.base, "active"), "random": (a.base, "random")}
+    table(a.folder, a.name, base, a.strategy)
