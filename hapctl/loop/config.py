@@ -10,6 +10,7 @@ from hapctl.config import check
 Strategy = Literal["active", "epistemic", "information", "uniform", "random", "raster"]
 STRATEGIES: tuple[str, ...] = ("active", "epistemic", "information", "uniform", "random", "raster")
 ERGODIC: tuple[str, ...] = ("active", "epistemic", "information", "uniform")  # planned by the ergodic planner
+TEST_NOISE: tuple[str, ...] = ("own", "run")  # the test pass's noise stream (`test_noise`)
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,7 @@ class LoopConfig:
         check(self.test_lane_mm > 0, "loop.test_lane_mm", "must be positive")
         check(self.test_speed_mm_s > 0, "loop.test_speed_mm_s", "must be positive")
         check(self.test_axes in ("x", "xy"), "loop.test_axes", "must be \"x\" or \"xy\"")
-        check(self.test_noise in ("own", "run"), "loop.test_noise", "must be \"own\" or \"run\"")
+        check(self.test_noise in TEST_NOISE, "loop.test_noise", f"must be one of {', '.join(TEST_NOISE)}")
         check(self.lane_axes in ("x", "alternate"), "loop.lane_axes", "must be \"x\" or \"alternate\"")
         check(self.tare_span_counts > 0, "loop.tare_span_counts", "must be positive")
         check(self.feature_radius_mm >= 0, "loop.feature_radius_mm", "must not be negative")

@@ -25,10 +25,10 @@ from typing import Any
 import numpy as np
 
 from hapctl.errors import DataError
+from hapctl.loop.config import TEST_NOISE
 
 WINDOW = 3  # readings per training sample (the paper)
 TEST_NOISE_SEED = 3  # the test pass's noise stream; the references' passes use 1 and 2
-TEST_NOISE = ("own", "run")
 
 
 def noise_stream(test_noise: str) -> int | None:

@@ -94,7 +94,7 @@ def test_the_test_pass_reads_with_its_own_noise_not_the_runs() -> None:
     assert stored_noise_stream({"loop": {"test_noise": "own"}}) == TEST_NOISE_SEED
     with pytest.raises(DataError, match="test noise must be one of own, run"):
         noise_stream("fresh")
-    with pytest.raises(ConfigError, match=r'loop\.test_noise: must be "own" or "run"'):
+    with pytest.raises(ConfigError, match=r"loop\.test_noise: must be one of own, run"):
         LoopConfig(test_noise="fresh")  # type: ignore[arg-type]
 
     def readings(noise_seed: int | None) -> tuple[np.ndarray, np.ndarray]:
