@@ -23,9 +23,8 @@ class LoopConfig:
     its prediction over dropout masks (high where data is missing); information: plan on the
     expected information gain of a reading, 0.5 log(1 + spread / predicted noise variance)
     (`hapctl.model.information_map`: the epistemic spread measured against the aleatoric noise);
-    uniform: ergodic coverage of a
-    uniform target (the same machinery without the model's feedback); random: a random walk;
-    raster: a lawnmower path."""
+    uniform: ergodic coverage of a uniform target (the same machinery without the model's
+    feedback); random: a random walk; raster: a lawnmower path."""
     budget_mm: float = 20_000.0
     """Total path length of the run (mm); the last episode is cut where the budget runs out."""
     budget_s: float = 0.0
@@ -48,9 +47,9 @@ class LoopConfig:
     exploration_floor: float = 0.05
     """Least share of the target's mass on the low-entropy part of the scene."""
     target_power: float = 1.0
-    """Tempering of the target (`active`, `epistemic`, `information`): the shifted map is raised to this power
-    before it is normalised. 1 is the paper's target; above 1 the mass gathers on the cells the
-    model is least sure of (docs/science.md §10)."""
+    """Tempering of the target (`active`, `epistemic`, `information`): the shifted map is raised
+    to this power before it is normalised. 1 is the paper's target; above 1 the mass gathers on
+    the cells the model is least sure of (docs/science.md §10)."""
     target_allocation: Literal["entropy", "neyman"] = "entropy"
     """How `active` turns its entropy map into a target: "entropy", mass in proportion to the
     entropy above its least value (the paper), or "neyman", mass in proportion to the predicted
