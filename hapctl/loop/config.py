@@ -10,6 +10,7 @@ from hapctl.config import check
 Strategy = Literal["active", "epistemic", "information", "uniform", "random", "raster"]
 STRATEGIES: tuple[str, ...] = ("active", "epistemic", "information", "uniform", "random", "raster")
 ERGODIC: tuple[str, ...] = ("active", "epistemic", "information", "uniform")  # planned by the ergodic planner
+SPREAD: tuple[str, ...] = ("epistemic", "information")  # plan on the spread over dropout masks
 TEST_NOISE: tuple[str, ...] = ("own", "run")  # the test pass's noise stream (`test_noise`)
 
 

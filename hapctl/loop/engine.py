@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from hapctl.errors import ConfigError, DataError
-from hapctl.loop.config import ERGODIC, LoopConfig
+from hapctl.loop.config import ERGODIC, SPREAD, LoopConfig
 from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate, truncate_time
 from hapctl.loop.plants import Plant
 from hapctl.loop.progress import Progress
@@ -251,7 +251,7 @@ class Explorer:
                 if self.cfg.target_allocation == "neyman":
                     return neyman_target(ent, model.config.data_dim, floor=floor), ent
                 return target_from_entropy(ent, floor=floor, power=power), ent
-            if self.cfg.strategy in ("epistemic", "information"):
+            if self.cfg.strategy in SPREAD:
                 seed = int(self.rng.integers(2**31))
                 spread = epistemic_map(model, self.xs, self.ys, self.cfg.epistemic_passes, seed,
                                        tick=self.plant.service)

@@ -18,7 +18,7 @@ import numpy as np
 
 from hapctl.config import from_mapping, load_toml, to_mapping
 from hapctl.errors import ConfigError, DataError
-from hapctl.loop.config import LoopConfig
+from hapctl.loop.config import SPREAD, LoopConfig
 from hapctl.loop.progress import Progress
 
 
@@ -101,7 +101,7 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         dropout = getattr(self.model, "dropout", None)
-        if self.loop.strategy in ("epistemic", "information") and dropout == 0.0:
+        if self.loop.strategy in SPREAD and dropout == 0.0:
             raise ConfigError(f"loop.strategy {self.loop.strategy!r} plans on the spread of the model's "
                               "prediction over dropout masks: it needs [model] dropout > 0")
 

@@ -43,6 +43,17 @@ def gaussian_entropy(logvar: np.ndarray | float, dim: int) -> np.ndarray:
     return 0.5 * dim * (1.0 + math.log(2.0 * math.pi)) + 0.5 * dim * np.asarray(logvar, dtype=np.float64)
 
 
+def gaussian_logvar(entropy: np.ndarray | float, dim: int) -> np.ndarray:
+    """log sigma^2 of N(mu, sigma^2 I_dim) whose entropy is `entropy` (nats): `gaussian_entropy`
+    inverted."""
+    return 2.0 * np.asarray(entropy, dtype=np.float64) / dim - (1.0 + math.log(2.0 * math.pi))
+
+
+def _check_dim(dim: int) -> None:
+    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
+        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
+
+
 def grid_conditions(xs_mm: np.ndarray, ys_mm: np.ndarray) -> np.ndarray:
     """(ny * nx, 2) positions of the grid, row-major with rows = y (cell [i, j] = (xs[j], ys[i]))."""
     xx, yy = np.meshgrid(np.asarray(xs_mm, dtype=np.float64), np.asarray(ys_mm, dtype=np.float64))
@@ -280,10 +291,8 @@ def information_map(entropy: np.ndarray, spread: np.ndarray, dim: int) -> np.nda
         raise DataError("entropy or spread map contains NaN or infinity")
     if np.any(s < 0.0):
         raise DataError(f"the spread map holds variances, so it cannot be negative (least {s.min():.3g})")
-    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
-        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
-    log_var = 2.0 * h / dim - math.log(2.0 * math.pi * math.e)
-    return 0.5 * np.log1p(s * np.exp(-log_var))
+    _check_dim(dim)
+    return 0.5 * np.log1p(s * np.exp(-gaussian_logvar(h, dim)))
 
 
 def uniform_target(shape: tuple[int, int]) -> np.ndarray:
@@ -337,8 +346,7 @@ def neyman_target(entropy: np.ndarray, dim: int, floor: float = 0.05,
     the log of sigma above its least value instead. A constant map gives the uniform target.
     """
     h = _checked_map(entropy, floor, low_quantile)
-    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
-        raise ConfigError(f"dim must be a positive integer, got {dim!r}")
+    _check_dim(dim)
     sd = np.exp((h - h.max()) / dim)  # sigma over the map's largest sigma: in (0, 1]
     return _with_floor(sd / sd.sum(), h, floor, low_quantile)
 
