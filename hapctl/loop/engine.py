@@ -479,6 +479,7 @@ class Explorer:
                 "usable_samples": int(np.count_nonzero(smp_all["usable"])),
                 "plan_solve_s": plan.solve_s, "plan_iterations": plan.iterations,
                 "plan_status": plan.status, "train_steps": steps, "train_loss": loss,
+                "learning_rate": trainer.learning_rate,
                 "duty_cycle": duty, "idle_s": self.idle_s,
                 "wall_s": time.perf_counter() - wall_ep, **ev,
                 "tare_clipped_fraction": float(self.tare.clipped_fraction),

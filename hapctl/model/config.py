@@ -91,7 +91,15 @@ class ModelConfig:
     kl_weight: float = 1.0
     """Weight beta of the KL term: loss = NLL + beta * KL (per sample, averaged over the batch)."""
     learning_rate: float = 1e-3
-    """Adam learning rate."""
+    """Adam learning rate (the first, with a decay: `learning_rate_half_life_s`)."""
+    learning_rate_half_life_s: float = 0.0
+    """A decay of the learning rate over the data: after t seconds of data credited to the
+    trainer (`OnlineTrainer.train_for`), Adam's step is learning_rate * 2^(-t / half life), and
+    never under `learning_rate_min`. A large step while data is scarce, a smaller one as it
+    accumulates (docs/science.md §24-§25). Steps outside the data budget (`train_steps`) take the
+    rate of the data credited so far. 0: a constant rate (the default)."""
+    learning_rate_min: float = 0.0
+    """Floor of the decayed learning rate; at most `learning_rate`."""
     weight_decay: float = 0.0
     """Adam (L2) weight decay."""
     steps_per_data_s: float = 20.0
@@ -141,6 +149,12 @@ class ModelConfig:
               f"must be >= 0, got {self.kl_weight}")
         check(math.isfinite(self.learning_rate) and self.learning_rate > 0.0, "learning_rate",
               f"must be positive, got {self.learning_rate}")
+        check(math.isfinite(self.learning_rate_half_life_s) and self.learning_rate_half_life_s >= 0.0,
+              "learning_rate_half_life_s",
+              f"must be >= 0 (0: a constant rate), got {self.learning_rate_half_life_s}")
+        check(math.isfinite(self.learning_rate_min) and 0.0 <= self.learning_rate_min <= self.learning_rate,
+              "learning_rate_min",
+              f"must be in [0, learning_rate = {self.learning_rate}], got {self.learning_rate_min}")
         check(math.isfinite(self.weight_decay) and self.weight_decay >= 0.0, "weight_decay",
               f"must be >= 0, got {self.weight_decay}")
         check(math.isfinite(self.steps_per_data_s) and self.steps_per_data_s >= 0.0,
@@ -150,6 +164,13 @@ class ModelConfig:
         check(math.isfinite(self.logvar_min) and math.isfinite(self.logvar_max)
               and self.logvar_max > self.logvar_min, "logvar_max",
               f"must exceed logvar_min ({self.logvar_min}), got {self.logvar_max}")
+
+    def learning_rate_at(self, data_s: float) -> float:
+        """Adam's step after `data_s` seconds of data (see `learning_rate_half_life_s`)."""
+        if self.learning_rate_half_life_s == 0.0:
+            return self.learning_rate
+        decayed = self.learning_rate * 2.0 ** (-max(data_s, 0.0) / self.learning_rate_half_life_s)
+        return max(decayed, self.learning_rate_min)
 
     @property
     def widths(self) -> tuple[int, ...]:

@@ -239,6 +239,7 @@ class OnlineTrainer:
                 raise DataError("no data to train on: add samples before training (empty dataset)")
             self._owed = self._owed + self.config.steps_per_data_s * collected_s - n_steps
             self.data_s += float(collected_s)
+            self._set_learning_rate()
             return self._train(n_steps, tick)
 
     def train_steps(self, n_steps: int) -> dict[str, float]:
@@ -249,6 +250,17 @@ class OnlineTrainer:
             if n_steps > 0 and self.n_samples == 0:
                 raise DataError("no data to train on: add samples before training (empty dataset)")
             return self._train(n_steps)
+
+    @property
+    def learning_rate(self) -> float:
+        """The step the optimiser takes now: the config's schedule at the data credited so far."""
+        return self.config.learning_rate_at(self.data_s)
+
+    def _set_learning_rate(self) -> None:
+        lr = self.learning_rate
+        with self._step_lock:
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
 
     def _train(self, n_steps: int, tick: Callable[[], None] | None = None) -> dict[str, float]:
         prev = torch.get_num_threads()
@@ -277,6 +289,7 @@ class OnlineTrainer:
             "n_samples": float(self.n_samples),
             "elapsed_s": elapsed,
             "steps_per_s": n_steps / elapsed if n_steps and elapsed > 0 else float("nan"),
+            "learning_rate": float(self.optimizer.param_groups[0]["lr"]),
         }
 
     def _run_steps(self, n_steps: int, tick: Callable[[], None] | None = None) -> tuple[float, float, float]:
@@ -381,13 +394,13 @@ class OnlineTrainer:
                 self.optimizer.load_state_dict(state["optimizer"])
             except (KeyError, ValueError) as exc:
                 raise CheckpointError(f"{where}: optimiser state does not match: {exc}") from exc
-            for group in self.optimizer.param_groups:  # training settings come from the config
-                group["lr"] = self.config.learning_rate
-                group["weight_decay"] = self.config.weight_decay
             self.generator.set_state(state["generator"])
             self.steps = int(state["steps"])
             self.data_s = float(state["data_s"])
             self._owed = float(state["owed"])
+            for group in self.optimizer.param_groups:  # training settings come from the config
+                group["weight_decay"] = self.config.weight_decay
+            self._set_learning_rate()  # the config's schedule at the checkpoint's data seconds
             self._good = self._snapshot()
 
     def save(self, path: str | Path) -> Path:

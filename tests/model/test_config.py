@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from hapctl.config import from_mapping, to_mapping
@@ -56,6 +57,10 @@ def test_toml_mapping_round_trip() -> None:
         ({"fourier_bandwidth_mm": 0.0}, "fourier_bandwidth_mm"),
         ({"kl_weight": -1.0}, "kl_weight"),
         ({"learning_rate": 0.0}, "learning_rate"),
+        ({"learning_rate_half_life_s": -1.0}, "learning_rate_half_life_s"),
+        ({"learning_rate_half_life_s": math.nan}, "learning_rate_half_life_s"),
+        ({"learning_rate_min": 2e-3}, "learning_rate_min"),
+        ({"learning_rate_min": -1e-4}, "learning_rate_min"),
         ({"steps_per_data_s": math.inf}, "steps_per_data_s"),
         ({"ema_decay": 1.0}, "ema_decay"),
         ({"ema_decay": -0.1}, "ema_decay"),
@@ -67,6 +72,19 @@ def test_toml_mapping_round_trip() -> None:
 def test_bad_fields_are_named(changes: dict, needle: str) -> None:
     with pytest.raises(ConfigError, match=needle):
         ModelConfig(**changes)
+
+
+def test_the_learning_rate_halves_every_half_life_down_to_its_floor() -> None:
+    constant = ModelConfig(learning_rate=1e-3)
+    assert constant.learning_rate_at(0.0) == constant.learning_rate_at(1e6) == 1e-3
+    cfg = ModelConfig(learning_rate=1e-3, learning_rate_half_life_s=50.0, learning_rate_min=2e-4)
+    assert cfg.learning_rate_at(0.0) == pytest.approx(1e-3)
+    assert cfg.learning_rate_at(50.0) == pytest.approx(5e-4)
+    assert cfg.learning_rate_at(100.0) == pytest.approx(2.5e-4)
+    assert cfg.learning_rate_at(150.0) == pytest.approx(2e-4)  # 1.25e-4 under the floor
+    rates = [cfg.learning_rate_at(t) for t in np.linspace(0.0, 400.0, 81)]
+    assert bool(np.all(np.diff(rates) <= 0.0))
+    assert min(rates) == pytest.approx(2e-4)
 
 
 def test_toml_names_the_bad_field() -> None:

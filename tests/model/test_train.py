@@ -176,6 +176,36 @@ def test_checkpoint_of_another_architecture_names_the_mismatch(tmp_path, rng) ->
     assert b.optimizer.param_groups[0]["lr"] == 5e-4
 
 
+def test_the_optimiser_steps_at_the_scheduled_rate_of_the_data_credited(tmp_path, rng) -> None:
+    cfg = SMALL.replace(learning_rate=1e-3, learning_rate_half_life_s=2.0, learning_rate_min=1e-4)
+    tr = OnlineTrainer(cfg, seed=0)
+    tr.add(*_data(rng, 200))
+    rates = []
+    for _ in range(5):
+        info = tr.train_for(1.0)
+        rates.append(info["learning_rate"])
+        assert tr.optimizer.param_groups[0]["lr"] == info["learning_rate"] == tr.learning_rate
+    assert rates == pytest.approx([1e-3 * 2 ** -0.5, 5e-4, 1e-3 * 2 ** -1.5, 2.5e-4, 1e-3 * 2 ** -2.5])
+    # a checkpoint continues on the schedule at its data seconds, not at the first rate
+    path = tr.save(tmp_path / "m.pt")
+    again = OnlineTrainer(cfg, seed=0)
+    again.load(path)
+    assert again.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3 * 2 ** -2.5)
+    # the step is the schedule's: one step owed for two seconds of data (2.5e-4 on a one-second
+    # half life) moves the same weights a quarter as far as at the constant 1e-3 (Adam's first
+    # step is lr times a sign-like ratio that does not depend on lr)
+    one_step = SMALL.replace(learning_rate=1e-3, steps_per_data_s=0.5)
+    x, c = _data(rng, 200)
+    moves = []
+    for t in (OnlineTrainer(one_step, seed=0),
+              OnlineTrainer(one_step.replace(learning_rate_half_life_s=1.0), seed=0)):
+        t.add(x, c)
+        before = _weights(t)
+        assert t.train_for(2.0)["steps"] == 1
+        moves.append(sum(float((t.model.state_dict()[k] - before[k]).abs().sum()) for k in before))
+    assert moves[1] / moves[0] == pytest.approx(0.25, rel=1e-3)
+
+
 def test_bad_checkpoint_files(tmp_path) -> None:
     tr = OnlineTrainer(SMALL, seed=0)
     with pytest.raises(CheckpointError, match="not found"):
