@@ -190,6 +190,31 @@ def test_a_run_with_a_moving_average_scores_and_stores_the_average(small_config,
         assert trained != pytest.approx(served, rel=1e-4)
 
 
+def test_a_decaying_learning_rate_follows_the_data_of_every_episode(small_config, tmp_path) -> None:
+    """`[model] learning_rate_half_life_s`: each episode's `learning_rate` is the schedule at the
+    seconds of data its checkpoint credits, and it falls from episode to episode."""
+    import io
+
+    import torch
+
+    path = small_config("random", 600.0, seed=2)
+    path.write_text(path.read_text().replace(
+        "[model]\n", "[model]\nlearning_rate_half_life_s = 4.0\nlearning_rate_min = 1e-4\n"))
+    cfg = load_run_config(path)
+    run_sim("leaf", cfg, tmp_path / "run", quiet=True)
+    run = load(tmp_path / "run")
+    assert len(run.episodes) >= 2
+    rates = []
+    for ep in run.episodes:
+        state = torch.load(io.BytesIO(ep.checkpoint or b""), map_location="cpu", weights_only=True)
+        assert state["data_s"] > 0
+        assert ep.metrics["learning_rate"] == pytest.approx(cfg.model.learning_rate_at(state["data_s"]))
+        assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(ep.metrics["learning_rate"])
+        rates.append(ep.metrics["learning_rate"])
+    assert rates[0] < cfg.model.learning_rate
+    assert bool(np.all(np.diff(rates) < 0.0))
+
+
 def test_a_run_is_scored_on_the_test_pass_its_test_noise_names(small_config, tmp_path) -> None:
     """`[loop] test_noise`: every episode's figure is the model scored on the pass of that noise
     stream, "own" (the default, the pass's own stream) or "run" (the run's own stream, the runs
