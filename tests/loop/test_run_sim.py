@@ -199,7 +199,7 @@ def test_a_decaying_learning_rate_follows_the_data_of_every_episode(small_config
 
     path = small_config("random", 600.0, seed=2)
     path.write_text(path.read_text().replace(
-        "[model]\n", "[model]\nlearning_rate_half_life_s = 4.0\nlearning_rate_min = 1e-4\n"))
+        "[model]\n", "[model]\nlearning_rate_half_life_s = 4.0\nlearning_rate_min = 1e-5\n"))
     cfg = load_run_config(path)
     run_sim("leaf", cfg, tmp_path / "run", quiet=True)
     run = load(tmp_path / "run")
