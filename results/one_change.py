@@ -1,7 +1,8 @@
 """One controlled change to the loop's default, active only (or the strategy `--strategy`
 names), against the default (`speed-floor/fine`) and the random walk (`speed-floor/random`): the
-same scenes, seeds, budgets and test. Per-seed feature-cell MSE, its ratios, and the ratio on the error above the noise floor
-(`(1 - explained_features)` of the arm over the random walk's; docs/science.md §14).
+same scenes, seeds, budgets and test. Per-seed feature-cell MSE, its ratios, and the ratio on
+the error above the noise floor (`(1 - explained_features)` of the arm over the random walk's;
+docs/science.md §14).
 
     python results/one_change.py results/target-power "power 2"   # from the project's root
     python results/one_change.py FOLDER NAME BASE   # BASE: the default's studies, both strategies

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,20 +31,25 @@ import numpy as np
 from hapctl.loop import engine
 from hapctl.loop.run import load_run_config, run_sim
 from hapctl.model import target_from_entropy
+from hapctl.study.spec import Arm, RunKey
+
+ENTROPY_TARGET = engine.Explorer.current_target
 
 
-def oracle_target(self: engine.Explorer, x_recent: np.ndarray | None,
-                  c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    target, ent = ORIGINAL(self, x_recent, c_recent)  # the entropy map, as the loop reports it
-    if self.parts.trainer.n_samples == 0:  # episode 0: the uniform plan, as every strategy's
-        return target, ent
-    truth = np.asarray(self.parts.features, dtype=float)
-    floor = self.cfg.exploration_floor if FLOOR is None else FLOOR
-    return target_from_entropy(truth, floor=floor), ent
+def oracle_target(floor: float | None) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+    """`Explorer.current_target` planning on the true feature mask, with `floor` of the mass off
+    the features (None: the loop's exploration floor)."""
 
+    def current_target(self: engine.Explorer, x_recent: np.ndarray | None,
+                       c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        target, ent = ENTROPY_TARGET(self, x_recent, c_recent)  # the entropy map, as reported
+        if self.parts.trainer.n_samples == 0:  # episode 0: the uniform plan, as every strategy's
+            return target, ent
+        truth = np.asarray(self.parts.features, dtype=float)
+        share = self.cfg.exploration_floor if floor is None else floor
+        return target_from_entropy(truth, floor=share), ent
 
-ORIGINAL = engine.Explorer.current_target
-FLOOR: float | None = None  # --floor
+    return current_target
 
 
 def main() -> None:
@@ -58,24 +64,21 @@ def main() -> None:
                     help="the share of the target's mass off the features (default: the loop's "
                          "exploration floor, 0.05)")
     args = ap.parse_args()
-    global FLOOR
-    FLOOR = args.floor
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     torch.set_num_threads(1)  # as a study's worker
-    engine.Explorer.current_target = oracle_target  # type: ignore[method-assign]
-    budget = ({"budget_mm": args.budget, "budget_s": 0.0} if args.protocol == "path"
-              else {"budget_mm": 1e9, "budget_s": args.budget})
+    engine.Explorer.current_target = oracle_target(args.floor)  # type: ignore[method-assign]
     for seed in (int(s) for s in args.seeds.split(",")):
+        key = RunKey(args.scene, Arm("active"), seed, args.protocol, args.budget)
         cfg = load_run_config(args.config)
-        cfg = replace(cfg, loop=replace(cfg.loop, strategy="active", seed=seed, **budget))
+        cfg = replace(cfg, loop=replace(cfg.loop, **key.loop_overrides()))  # the study's budgets
         out = args.out / f"{args.scene}-oracle-{args.protocol}-s{seed}"
         if args.floor is not None:
             out = out.with_name(out.name + f"-floor{args.floor:g}")
         s = run_sim(args.scene, cfg, out, overwrite=True, quiet=True)
         print(json.dumps({"scene": args.scene, "protocol": args.protocol, "seed": seed,
-                          "floor": FLOOR,
+                          "floor": args.floor,
                           "feature_mse": s.get("test_cond_mse_features"), "test_mse": s.get("test_mse"),
                           "explained_features": s.get("explained_features"),
                           "salience_auc": s.get("salience_auc"), "path_mm": s.get("path_mm"),
