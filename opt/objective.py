@@ -10,7 +10,17 @@ and y, which turns them into small matrix products (BLAS) instead of M x S kerne
 - Fourier: ``Cx[k, t] = cos(k pi x_t)``; the coefficients are ``C = Cy diag(w) Cx^T / h_k`` and
   the metric ``sum lam_k (C - phi_k)^2``.
 
-The statistics of the path already run (``Q_hist``, ``C_hist``, weight rho = T_hist /
+- Heading balance (``heading_weight`` > 0, docs/science.md §26): a BioTac reads what it slides
+  across, and an ergodic path on a band-shaped target runs along the band; this term asks for
+  every direction of travel at every place the target weights. With the path's velocities
+  (normalised by vmax) the kernel-weighted second moments of the velocity are
+  ``M_k = Gy diag(w f_k) Gx^T`` for ``f = (vx^2 + vy^2, vx^2 - vy^2, 2 vx vy)``; their ratios
+  ``r1 = M_1 / (M_0 + delta)``, ``r2 = M_2 / (M_0 + delta)`` are the local anisotropy of the
+  headings (``r1^2 + r2^2`` is 0 for every heading equally often, 1 for one axis of travel
+  only, whichever its sign), and the term is ``sum P (r1^2 + r2^2)``. The input is then
+  ``[x, y, vx, vy]`` of the M points.
+
+The statistics of the path already run (``Q_hist``, ``C_hist``, ``H_hist``, weight rho = T_hist /
 (T_hist + T)) are mixed in before the measures are taken, so a plan continues the run's coverage.
 """
 
@@ -22,6 +32,11 @@ import numpy as np
 
 from opt.metrics import lam_k
 
+# delta of the heading term, as a fraction of the second moment a uniform coverage of the unit
+# square at a third of vmax gives a cell: cells the path hardly reaches do not count as balanced
+# or unbalanced on the strength of a kernel's tail
+HEADING_DELTA = 0.01
+
 
 @dataclass
 class ObjectiveParams:
@@ -32,6 +47,8 @@ class ObjectiveParams:
     Q_hist: (n, n) mean kernel values of the path already run (same grid), or zeros.
     C_hist: (K, K) Fourier coefficients of the path already run, or zeros.
     rho: weight of the history, T_hist / (T_hist + T_plan).
+    H_hist: (3, n, n) velocity second moments of the path already run (`Objective.heading_stats`),
+        or None (zeros); used by the heading term only.
     """
 
     P: np.ndarray
@@ -39,10 +56,12 @@ class ObjectiveParams:
     Q_hist: np.ndarray
     C_hist: np.ndarray
     rho: float = 0.0
+    H_hist: np.ndarray | None = None
 
 
 class Objective:
-    """``f = kl_weight * D_KL + fourier_weight * erg`` of M path points, normalised units."""
+    """``f = kl_weight * D_KL + fourier_weight * erg (+ heading_weight * heading)`` of M path
+    points, normalised units."""
 
     def __init__(
         self,
@@ -54,6 +73,7 @@ class Objective:
         kl_weight: float = 1.0,
         fourier_weight: float = 25.0,
         eps: float = 1e-9,
+        heading_weight: float = 0.0,
     ) -> None:
         self.n = n_grid
         self.K = K
@@ -67,6 +87,8 @@ class Objective:
         self.kl_weight = float(kl_weight)
         self.fourier_weight = float(fourier_weight)
         self.eps = eps
+        self.heading_weight = float(heading_weight)
+        self.heading_delta = HEADING_DELTA * 2 * np.pi * sigma_x * sigma_y * (1 / 3) ** 2
         self._params: ObjectiveParams | None = None
         self._key: bytes | None = None
         self._cache: dict[str, object] = {}
@@ -94,6 +116,23 @@ class Objective:
         Cy = np.cos(np.pi * self.k * py[None, :])
         return ((Cy * w[None, :]) @ Cx.T) / self.hk
 
+    @property
+    def with_velocity(self) -> bool:
+        """Whether the input holds the points' velocities too: [x, y, vx, vy] (heading term)."""
+        return self.heading_weight > 0
+
+    @staticmethod
+    def _moments(vx: np.ndarray, vy: np.ndarray) -> np.ndarray:
+        return np.stack([vx * vx + vy * vy, vx * vx - vy * vy, 2.0 * vx * vy])
+
+    def heading_stats(self, px: np.ndarray, py: np.ndarray, vx: np.ndarray, vy: np.ndarray,
+                      w: np.ndarray) -> np.ndarray:
+        """(3, n, n): ``Gy diag(w f_k) Gx^T`` of the velocity moments f (see the module)."""
+        Gx = np.exp(-((self.s[:, None] - px[None, :]) ** 2) / (2 * self.sx2))
+        Gy = np.exp(-((self.s[:, None] - py[None, :]) ** 2) / (2 * self.sy2))
+        f = self._moments(np.asarray(vx, float), np.asarray(vy, float))
+        return np.stack([(Gy * (w * fk)[None, :]) @ Gx.T for fk in f])
+
     # -- value and gradient
     def _forward(self, z: np.ndarray) -> dict[str, object]:
         key = z.tobytes()
@@ -102,23 +141,25 @@ class Objective:
         if self.params is None:
             raise RuntimeError("objective parameters are not set")
         prm = self.params
-        m = z.size // 2
-        px, py = z[:m], z[m:]
+        m = z.size // (4 if self.with_velocity else 2)
+        px, py = z[:m], z[m: 2 * m]
         w, rho = self.w, prm.rho
         c: dict[str, object] = {"px": px, "py": py}
         f = 0.0
-        if self.kl_weight:
+        if self.kl_weight or self.heading_weight:
             dX = self.s[:, None] - px[None, :]
             dY = self.s[:, None] - py[None, :]
             Gx = np.exp(-(dX**2) / (2 * self.sx2))
             Gy = np.exp(-(dY**2) / (2 * self.sy2))
+            c.update(dX=dX, dY=dY, Gx=Gx, Gy=Gy)
+        if self.kl_weight:
             Gyw = Gy * w[None, :]
             Q = (1 - rho) * (Gyw @ Gx.T) + rho * prm.Q_hist
             S = Q.sum()
             Qn = Q / S
             kl = -float(np.sum(prm.P * np.log(Qn + self.eps)))
             f += self.kl_weight * kl
-            c.update(dX=dX, dY=dY, Gx=Gx, Gy=Gy, Gyw=Gyw, Qn=Qn, S=S, kl=kl)
+            c.update(Gyw=Gyw, Qn=Qn, S=S, kl=kl)
         if self.fourier_weight:
             ax = np.pi * self.k * px[None, :]
             ay = np.pi * self.k * py[None, :]
@@ -129,6 +170,16 @@ class Objective:
             erg = float(np.sum(self.lam * R * R))
             f += self.fourier_weight * erg
             c.update(ax=ax, ay=ay, Cx=Cx, Cyw=Cyw, R=R, erg=erg)
+        if self.heading_weight:
+            vx, vy = z[2 * m: 3 * m], z[3 * m:]
+            fk = self._moments(vx, vy)
+            Hh = prm.H_hist if prm.H_hist is not None else 0.0
+            Mk = (1 - rho) * np.stack([(Gy * (w * f_)[None, :]) @ Gx.T for f_ in fk]) + rho * Hh
+            D = Mk[0] + self.heading_delta
+            r1, r2 = Mk[1] / D, Mk[2] / D
+            heading = float(np.sum(prm.P * (r1 * r1 + r2 * r2)))
+            f += self.heading_weight * heading
+            c.update(vx=vx, vy=vy, fk=fk, D=D, r1=r1, r2=r2, heading=heading)
         c["f"] = f
         self._key, self._cache = key, c
         self.n_value += 1
@@ -142,6 +193,11 @@ class Objective:
         """(D_KL, erg) at z (each NaN when its weight is zero)."""
         c = self._forward(np.asarray(z, float).ravel())
         return float(c.get("kl", np.nan)), float(c.get("erg", np.nan))  # type: ignore[arg-type]
+
+    def heading(self, z: np.ndarray) -> float:
+        """The heading term at z, unweighted (NaN when its weight is zero)."""
+        c = self._forward(np.asarray(z, float).ravel())
+        return float(c.get("heading", np.nan))  # type: ignore[arg-type]
 
     def gradient(self, z: np.ndarray) -> np.ndarray:
         """df/dz, same layout as z."""
@@ -175,7 +231,37 @@ class Objective:
             kpi = np.pi * self.k
             gx += np.sum((dC.T @ Cyw) * (-np.sin(c["ax"])) * kpi, axis=0)  # type: ignore[call-overload]
             gy += np.sum(((dC @ Cx) * w[None, :]) * (-np.sin(c["ay"])) * kpi, axis=0)  # type: ignore[call-overload]
+        parts = [gx, gy]
+        if self.heading_weight:
+            parts += self._heading_gradient(c, gx, gy)
         self.n_grad += 1
-        g = np.concatenate([gx, gy])
+        g = np.concatenate(parts)
         c["grad"] = g
         return g
+
+    def _heading_gradient(self, c: dict[str, object], gx: np.ndarray,
+                          gy: np.ndarray) -> list[np.ndarray]:
+        """Adds the heading term's gradient in the positions to gx, gy (in place) and returns
+        its gradient in the velocities, [gvx, gvy]."""
+        assert self.params is not None
+        P, rho, w = self.params.P, self.params.rho, self.w
+        D: np.ndarray = c["D"]  # type: ignore[assignment]
+        r1: np.ndarray = c["r1"]  # type: ignore[assignment]
+        r2: np.ndarray = c["r2"]  # type: ignore[assignment]
+        fk: np.ndarray = c["fk"]  # type: ignore[assignment]
+        Gx: np.ndarray = c["Gx"]  # type: ignore[assignment]
+        Gy: np.ndarray = c["Gy"]  # type: ignore[assignment]
+        k = 2.0 * self.heading_weight * (1 - rho) * P / D
+        dM = (-k * (r1 * r1 + r2 * r2), k * r1, k * r2)  # d heading / d M_k
+        df = np.empty_like(fk)
+        for i, d in enumerate(dM):
+            B = d @ Gx  # (n_y, M): d / d Gy, before the weights w f_k
+            df[i] = w * np.sum(Gy * B, axis=0)
+            wf = (w * fk[i])[None, :]
+            gy += np.sum(B * wf * Gy * c["dY"], axis=0) / self.sy2  # type: ignore[operator]
+            gx += np.sum((d.T @ (Gy * wf)) * Gx * c["dX"], axis=0) / self.sx2  # type: ignore[operator]
+        vx: np.ndarray = c["vx"]  # type: ignore[assignment]
+        vy: np.ndarray = c["vy"]  # type: ignore[assignment]
+        gvx = 2.0 * vx * (df[0] + df[1]) + 2.0 * vy * df[2]
+        gvy = 2.0 * vy * (df[0] - df[1]) + 2.0 * vx * df[2]
+        return [gvx, gvy]

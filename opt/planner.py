@@ -100,6 +100,12 @@ class PlannerConfig:
         max(0, |v|^2 / ceiling^2 - 1)^2, so that with a floor the plan's samples are taken in a
         band of speeds (docs/science.md §17). Unlike the limits it is not a bound: a plan
         crosses it where the ergodic objective gains more than the penalty costs.
+    heading_weight: weight of the heading-balance term (`opt.objective`; 0: none, the paper's
+        objective): the target-weighted anisotropy of the directions of travel at each place,
+        0 when the path there runs every way equally, 1 when along one axis only. A BioTac
+        reads the direction it slides in, and an ergodic plan on a band-shaped target runs
+        along the band, so it hardly ever crosses the edges it was sent to (docs/science.md
+        §26). With the history, a plan balances the headings of the whole run.
     """
 
     horizon_s: float = 30.0
@@ -124,6 +130,7 @@ class PlannerConfig:
     min_speed_mm_s: float = 0.0
     speed_floor_mm_s: float = 0.0
     speed_ceiling_mm_s: float = 0.0
+    heading_weight: float = 0.0
 
     def __post_init__(self) -> None:
         def pos(name: str, integer: bool = False) -> None:
@@ -146,6 +153,8 @@ class PlannerConfig:
             raise LimitsError(f"metric: must be 'kl' or 'fourier', got {self.metric!r}")
         if not (math.isfinite(self.fourier_weight) and self.fourier_weight >= 0):
             raise LimitsError(f"fourier_weight: must be >= 0, got {self.fourier_weight!r}")
+        if not (math.isfinite(self.heading_weight) and self.heading_weight >= 0):
+            raise LimitsError(f"heading_weight: must be >= 0, got {self.heading_weight!r}")
         if self.init not in ("lawnmower", "tour", "auto"):
             raise LimitsError(f"init: must be 'lawnmower', 'tour' or 'auto', got {self.init!r}")
         if isinstance(self.starts, bool) or not isinstance(self.starts, int) or not 1 <= self.starts <= 4:
@@ -168,20 +177,25 @@ class PlannerConfig:
 @dataclass(frozen=True)
 class Coverage:
     """Statistics of a path already run, on one planner's grids: its duration and time-averaged
-    kernel values (KL grid) and Fourier coefficients. Coverages add up (time-weighted)."""
+    kernel values (KL grid) and Fourier coefficients, and with a heading term the kernel-weighted
+    velocity moments (3, n, n; else None). Coverages add up (time-weighted)."""
 
     duration_s: float
     Q: np.ndarray
     C: np.ndarray
+    H: np.ndarray | None = None
 
     def __add__(self, other: Coverage) -> Coverage:
-        if self.Q.shape != other.Q.shape or self.C.shape != other.C.shape:
+        if (self.Q.shape != other.Q.shape or self.C.shape != other.C.shape
+                or (self.H is None) != (other.H is None)
+                or (self.H is not None and other.H is not None and self.H.shape != other.H.shape)):
             raise ValueError("coverages come from planners with different grids")
         total = self.duration_s + other.duration_s
         if total <= 0:
             return self
         a, b = self.duration_s / total, other.duration_s / total
-        return Coverage(total, a * self.Q + b * other.Q, a * self.C + b * other.C)
+        H = None if self.H is None or other.H is None else a * self.H + b * other.H
+        return Coverage(total, a * self.Q + b * other.Q, a * self.C + b * other.C, H)
 
 
 @dataclass(frozen=True)
@@ -332,6 +346,9 @@ class Planner:
             pts.append(Xp[:, :-1] + tau * ca.repmat(cvd, 1, N) * Vp + tau * tau * ca.repmat(ca2d, 1, N) * Ap)
         allpts = ca.horzcat(*pts)
         self._M = int(allpts.shape[1])
+        # the points' velocities (normalised by vmax) in the same order, for the heading term
+        vels = [V[:, : N + 1]] + [Vp + (j / P) * cvv * Ap for j in range(1, P)]
+        allvel = ca.horzcat(*vels)
         w = np.ones(self._M)
         w[0] = w[N] = 0.5
         self._w = w / w.sum()
@@ -344,15 +361,21 @@ class Planner:
             weights=self._w,
             kl_weight=1.0 if kl_on else 0.0,
             fourier_weight=cfg.fourier_weight if kl_on else 1000.0,
+            heading_weight=cfg.heading_weight,
         )
-        self._fun = ObjectiveFunction("ergodic_objective", self.objective, 2 * self._M)
+        rows = [allpts[0, :].T, allpts[1, :].T]
+        if self.objective.with_velocity:
+            rows += [allvel[0, :].T, allvel[1, :].T]
+        obj_in = ca.vertcat(*rows)
+        self._fun = ObjectiveFunction("ergodic_objective", self.objective, int(obj_in.shape[0]))
         zsym = ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(A))
-        f = self._fun(ca.vertcat(allpts[0, :].T, allpts[1, :].T))
+        f = self._fun(obj_in)
         if speed_pen is not None:
             f = f + speed_pen
         # None without a floor or a ceiling: `_value` then adds nothing
         self._speed_pen_fn = None if speed_pen is None else ca.Function("speed_pen", [zsym], [speed_pen])
         self._points_fn = ca.Function("points", [zsym], [allpts])
+        self._input_fn = ca.Function("objective_input", [zsym], [obj_in])
         nlp = {"x": zsym, "f": f, "g": ca.vertcat(*g)}
         self._recorder = _Recorder()
         base = {
@@ -412,16 +435,23 @@ class Planner:
         step = self.dt / self.config.points_per_interval
         m = max(2, math.ceil((t[-1] - t[0]) / step) + 1)
         tu = np.linspace(t[0], t[-1], m)
-        px, py = self._to_norm(np.interp(tu, t, x), np.interp(tu, t, y))
+        xu, yu = np.interp(tu, t, x), np.interp(tu, t, y)
+        px, py = self._to_norm(xu, yu)
         w = np.ones(m)
         w[0] = w[-1] = 0.5
         w /= w.sum()
+        H = None
+        if self.objective.with_velocity:
+            vmax = self.limits.vmax_mm_s
+            H = self.objective.heading_stats(px, py, np.gradient(xu, tu) / vmax,
+                                             np.gradient(yu, tu) / vmax, w)
         return Coverage(float(t[-1] - t[0]), self.objective.kernel_stats(px, py, w),
-                        self.objective.fourier_stats(px, py, w))
+                        self.objective.fourier_stats(px, py, w), H)
 
     def empty_coverage(self) -> Coverage:
         n, K = self.config.kl_grid, self.config.fourier_terms
-        return Coverage(0.0, np.zeros((n, n)), np.zeros((K, K)))
+        H = np.zeros((3, n, n)) if self.objective.with_velocity else None
+        return Coverage(0.0, np.zeros((n, n)), np.zeros((K, K)), H)
 
     # ------------------------------------------------------------------ solve
     def solve(
@@ -446,10 +476,11 @@ class Planner:
         self._check_can_stop(sx, sy, vx0, vy0)
         P, phi_k = self.target_params(target)
         hist = history if history is not None else self.empty_coverage()
-        if hist.Q.shape != (cfg.kl_grid, cfg.kl_grid) or hist.C.shape != (cfg.fourier_terms,) * 2:
+        if (hist.Q.shape != (cfg.kl_grid, cfg.kl_grid) or hist.C.shape != (cfg.fourier_terms,) * 2
+                or (hist.H is None) == self.objective.with_velocity):
             raise ValueError("history: coverage from a planner with different grids")
         rho = hist.duration_s / (hist.duration_s + cfg.horizon_s)
-        self.objective.params = ObjectiveParams(P, phi_k, hist.Q, hist.C, rho)
+        self.objective.params = ObjectiveParams(P, phi_k, hist.Q, hist.C, rho, hist.H)
 
         nx0, ny0 = self._to_norm(np.array(sx), np.array(sy))
         lbX = np.zeros((2, N + 1))
@@ -508,10 +539,16 @@ class Planner:
         solve_s, solve_cpu_s = time.perf_counter() - w0, time.process_time() - c0
         traj = self._trajectory(z, sx, sy, vx0, vy0)
         pts = np.asarray(self._points_fn(z))
-        kl, erg = self.objective.terms(np.concatenate([pts[0], pts[1]]))
+        zin = np.asarray(self._input_fn(z)).ravel()
+        kl, erg = self.objective.terms(zin)
         objective = self._value(z)
+        H = None
+        if self.objective.with_velocity:
+            M = self._M
+            H = self.objective.heading_stats(zin[:M], zin[M: 2 * M], zin[2 * M: 3 * M],
+                                             zin[3 * M:], self._w)
         cov = Coverage(cfg.horizon_s, self.objective.kernel_stats(pts[0], pts[1], self._w),
-                       self.objective.fourier_stats(pts[0], pts[1], self._w))
+                       self.objective.fourier_stats(pts[0], pts[1], self._w), H)
         return PlanResult(status, converged, traj, kl, erg, objective, solve_s, solve_cpu_s, iters,
                           cov, z, lam_x, lam_g)
 
@@ -656,9 +693,8 @@ class Planner:
         return self._integrate(z, nx0, ny0, nvx, nvy)
 
     def _value(self, z: np.ndarray) -> float:
-        pts = np.asarray(self._points_fn(z))
         pen = float(self._speed_pen_fn(z)) if self._speed_pen_fn is not None else 0.0
-        return self.objective.value(np.concatenate([pts[0], pts[1]])) + pen
+        return self.objective.value(np.asarray(self._input_fn(z)).ravel()) + pen
 
     def initial_guesses(self, target: TargetGrid, P: np.ndarray, start: tuple[float, float],
                         v0: tuple[float, float], lanes_axis: str = "x") -> list[np.ndarray]:

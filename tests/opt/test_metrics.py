@@ -230,3 +230,75 @@ def test_objective_caches_the_last_gradient_and_not_a_stale_one(rng: np.random.G
     np.testing.assert_array_equal(obj.gradient(z1), g1)
     obj.params = ObjectiveParams(P.T.copy(), phi_k, np.zeros((n, n)), np.zeros((K, K)), 0.0)
     assert not np.allclose(obj.gradient(z1), g1)
+
+
+def _anisotropy_by_loops(obj: Objective, px, py, vx, vy, w, P) -> float:
+    """The heading term from its definition, cell by cell (the second implementation): the
+    kernel-weighted velocity second-moment tensor T of every cell, and
+    ((Txx - Tyy)^2 + (2 Txy)^2) / (Txx + Tyy + delta)^2 weighted by the target."""
+    total = 0.0
+    w = w / w.sum()
+    for i, sy in enumerate(obj.s):
+        for j, sx in enumerate(obj.s):
+            g = w * np.exp(-((sx - px) ** 2) / (2 * obj.sx2) - ((sy - py) ** 2) / (2 * obj.sy2))
+            txx, tyy, txy = np.sum(g * vx * vx), np.sum(g * vy * vy), np.sum(g * vx * vy)
+            d = txx + tyy + obj.heading_delta
+            total += P[i, j] * ((txx - tyy) ** 2 + (2 * txy) ** 2) / d**2
+    return total
+
+
+def test_heading_term_known_answers(rng: np.random.Generator) -> None:
+    """0 for every direction equally often at every place, 1 for one axis of travel whichever
+    its sign or its angle, and the same figure as the cell-by-cell definition."""
+    n, K = 12, 6
+    gx, gy = np.meshgrid((np.arange(24) + 0.5) / 24, (np.arange(24) + 0.5) / 24)
+    px, py = np.tile(gx.ravel(), 2), np.tile(gy.ravel(), 2)  # every place twice
+    m = px.size
+    w = np.ones(m)
+    obj = Objective(n, K, 0.06, 0.06, w, heading_weight=1.0)
+    P = np.ones((n, n)) / n**2
+    obj.params = ObjectiveParams(P, np.zeros((K, K)), np.zeros((n, n)), np.zeros((K, K)), 0.0)
+    half = m // 2
+    sign = rng.choice([-1.0, 1.0], m)
+    cases = {
+        "along x, either sign": (0.5 * sign, np.zeros(m), 1.0),
+        "along a diagonal": (0.4 * np.ones(m), 0.4 * np.ones(m), 1.0),
+        "along x, then along y": (np.r_[0.5 * sign[:half], np.zeros(half)],
+                                  np.r_[np.zeros(half), 0.5 * sign[half:]], 0.0),
+        "along both diagonals": (0.4 * np.ones(m), np.r_[0.4 * np.ones(half), -0.4 * np.ones(half)], 0.0),
+    }
+    for name, (vx, vy, want) in cases.items():
+        got = obj.heading(np.concatenate([px, py, vx, vy]))
+        assert got == pytest.approx(want, abs=0.02), name
+        assert got == pytest.approx(_anisotropy_by_loops(obj, px, py, vx, vy, w, P), rel=1e-9), name
+    # random paths: the two implementations agree, and the term lies in [0, 1]
+    obj = Objective(n, K, 0.06, 0.06, np.ones(50), heading_weight=1.0)
+    obj.params = ObjectiveParams(P, np.zeros((K, K)), np.zeros((n, n)), np.zeros((K, K)), 0.0)
+    for _ in range(3):
+        px, py, vx, vy = rng.random(50), rng.random(50), rng.normal(size=50), rng.normal(size=50)
+        got = obj.heading(np.concatenate([px, py, vx, vy]))
+        assert 0.0 <= got <= 1.0
+        assert got == pytest.approx(_anisotropy_by_loops(obj, px, py, vx, vy, np.ones(50), P), rel=1e-9)
+
+
+def test_heading_gradient_matches_finite_differences(rng: np.random.Generator) -> None:
+    """With the KL and Fourier terms and a history mixed in: every coordinate of the gradient,
+    positions and velocities, against central differences."""
+    n, K, m = 12, 6, 40
+    w = rng.random(m)
+    obj = Objective(n, K, 0.05, 0.06, w, kl_weight=1.0, fourier_weight=2.0, heading_weight=3.0)
+    assert obj.with_velocity
+    P = blob_target(n=n, extent=(0, 0, 1, 1), centre=(0.4, 0.6), sd=0.2).mass()
+    hp, hv = rng.random(2 * m), rng.normal(size=2 * m)
+    H_hist = obj.heading_stats(hp[:m], hp[m:], hv[:m], hv[m:], w / w.sum())
+    obj.params = ObjectiveParams(P, rng.normal(size=(K, K)) * 0.1, rng.random((n, n)) * 1e-3,
+                                 rng.normal(size=(K, K)) * 0.01, 0.3, H_hist)
+    z = np.concatenate([rng.random(2 * m), rng.normal(size=2 * m) * 0.5])
+    g = obj.gradient(z)
+    idx = list(range(4 * m))
+    np.testing.assert_allclose(g, _fd(obj.value, z, idx, 1e-6), rtol=1e-5, atol=1e-7)
+    # without the term the objective takes positions only, and is unchanged by it
+    plain = Objective(n, K, 0.05, 0.06, w, kl_weight=1.0, fourier_weight=2.0)
+    plain.params = obj.params
+    assert not plain.with_velocity
+    assert obj.value(z) == pytest.approx(plain.value(z[: 2 * m]) + 3.0 * obj.heading(z), rel=1e-12)

@@ -365,3 +365,54 @@ def test_a_speed_ceiling_keeps_the_plan_in_a_band_of_speeds() -> None:
 def test_bad_speed_ceiling_is_named(floor: float, ceiling: float, match: str) -> None:
     with pytest.raises(LimitsError, match=match):
         dataclasses.replace(SMALL, speed_floor_mm_s=floor, speed_ceiling_mm_s=ceiling)
+
+
+def _ring_crossing(res) -> tuple[float, float]:
+    """(share of the plan's time within 5 mm of the thin ring, mean |cos| of the angle between
+    the velocity and the ring's normal there: 2 / pi for every heading equally, 0 along it)."""
+    tr = res.trajectory
+    r = np.hypot(tr.x - 72, tr.y - 72)
+    near = np.abs(r - 40) < 5
+    v = np.hypot(tr.vx, tr.vy) + 1e-9
+    cos = np.abs((tr.x - 72) * tr.vx + (tr.y - 72) * tr.vy) / (r * v)
+    return float(near.mean()), float(cos[near].mean())
+
+
+def test_the_heading_term_makes_the_plan_cross_the_target_instead_of_following_it() -> None:
+    """On the thin ring the plain ergodic plan runs mostly along the ring (mean |cos| to its
+    normal 0.37 on this short plan, 0.19 on the loop's 30 s ones); with `heading_weight` it
+    crosses it more (0.51; every heading equally often gives 2 / pi = 0.64) and still spends
+    about half its time on it (0.49 against 0.52)."""
+    ring = _thin_ring()
+    limits = Limits()
+    got = {}
+    for hw in (0.0, 1.0):
+        res = Planner(limits, dataclasses.replace(SMALL, heading_weight=hw)).solve(ring, (20.0, 20.0))
+        assert_feasible(res, limits, (20.0, 20.0))
+        got[hw] = _ring_crossing(res)
+    assert got[1.0][1] > 0.45 and got[1.0][1] > got[0.0][1] + 0.1, got
+    assert got[1.0][0] > 0.4, got
+
+
+def test_heading_coverage_of_a_path_matches_the_plan_and_histories_must_agree() -> None:
+    """The velocity moments of a plan's own sub-samples and of its 0.1 s trajectory (finite
+    differences) agree; a history without them (a planner without the term) is refused."""
+    planner = Planner(Limits(), dataclasses.replace(SMALL, heading_weight=1.0))
+    res = planner.solve(_thin_ring(), (20.0, 20.0))
+    cov = planner.coverage(res.t, res.x, res.y)
+    assert res.coverage.H is not None and cov.H is not None and cov.H.shape == (3, 20, 20)
+    for k in range(3):
+        assert np.corrcoef(cov.H[k].ravel(), res.coverage.H[k].ravel())[0, 1] > 0.98, k
+    both = res.coverage + cov
+    assert both.H is not None and both.duration_s == pytest.approx(2 * res.coverage.duration_s)
+    plain = Planner(Limits(), SMALL)
+    with pytest.raises(ValueError, match="different grids"):
+        planner.solve(_thin_ring(), (20.0, 20.0), history=plain.empty_coverage())
+    with pytest.raises(ValueError, match="different grids"):
+        res.coverage + plain.empty_coverage()
+
+
+@pytest.mark.parametrize("hw", [-1.0, float("nan"), float("inf")])
+def test_bad_heading_weight_is_named(hw: float) -> None:
+    with pytest.raises(LimitsError, match="heading_weight: must be >= 0"):
+        dataclasses.replace(SMALL, heading_weight=hw)
