@@ -1,0 +1,106 @@
+"""Where a run's samples go and where its final model errs, by region of the feature cells and by
+the direction of travel against the edges (docs/science.md §26).
+
+The edges' normals are the gradient of the scene's objects and heights, smoothed over 1.5 mm; a
+window or sample "crosses" an edge when |cos| of the angle between its velocity and the normal
+exceeds 0.7 and runs "along" it below 0.3, counted where the gradient is above its median over the
+scene (the edges proper). The regions of the feature cells: within 2.5 mm of an edge, inside an
+object farther from its edges ("interior"), and the rest of the 5 mm band ("outer": bare token
+2.5-5 mm from an object).
+
+    python results/heading/directions.py RUN [RUN ...]   # study run folders (with store/)
+
+One JSON line per run: the samples' shares and directions, and the feature-cell test MSE of the
+final model (x 1e-4) by region and direction, on the test pass the run was scored on.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from hapctl.loop.testset import TestSet, cached_sim_testset, stored_noise_stream
+from hapctl.model.evaluate import conditional_mse
+from hapctl.study.diagnostics import load_sim_run
+
+SMOOTH_MM = 1.5
+CROSS, ALONG = 0.7, 0.3
+
+
+class Edges:
+    """The scene's edge normals on its grid, and the regions of its feature cells."""
+
+    def __init__(self, scene: Any, radius_mm: float) -> None:
+        self.fm = scene.feature_map()
+        field = (self.fm.labels > 0) + scene.height_mm / max(float(scene.height_mm.max()), 1e-9)
+        self.gy, self.gx = np.gradient(gaussian_filter(field.astype(float), SMOOTH_MM / scene.cell_mm))
+        g = np.hypot(self.gx, self.gy)
+        self.threshold = float(np.median(g[g > 1e-6]))
+        self.radius_mm = radius_mm
+
+    def _cells(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fm, (ny, nx) = self.fm, self.gx.shape
+        j = np.clip(np.floor((p[:, 0] - fm.origin_mm[0]) / fm.cell_mm).astype(int), 0, nx - 1)
+        i = np.clip(np.floor((p[:, 1] - fm.origin_mm[1]) / fm.cell_mm).astype(int), 0, ny - 1)
+        return i, j
+
+    def directions(self, p: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(on an edge proper, crossing it, running along it) for positions p and velocities v."""
+        i, j = self._cells(p)
+        gx, gy = self.gx[i, j], self.gy[i, j]
+        g = np.hypot(gx, gy)
+        speed = np.hypot(v[:, 0], v[:, 1])
+        on = (g > self.threshold) & (speed > 5.0)
+        cos = np.abs(gx * v[:, 0] + gy * v[:, 1]) / np.maximum(g * speed, 1e-12)
+        return on, on & (cos > CROSS), on & (cos < ALONG)
+
+    def regions(self, p: np.ndarray) -> dict[str, np.ndarray]:
+        x, y = p[:, 0], p[:, 1]
+        feature = self.fm.sample(x, y, "salient", self.radius_mm)
+        near = self.fm.sample(x, y, "edges", 2.5)
+        interior = self.fm.sample(x, y, "objects") & ~near
+        return {"near_edge": near, "interior": interior, "outer": feature & ~near & ~interior,
+                "flat": ~feature}
+
+
+def describe(path: str) -> dict[str, Any]:
+    run, scene, cfg, model, tare = load_sim_run(path)
+    lc = cfg.loop
+    edges = Edges(scene, lc.feature_radius_mm)
+    out: dict[str, Any] = {"run": path.rstrip("/").split("/")[-1]}
+    # the samples the model trained on (velocity from consecutive true-clock positions)
+    s = run.samples()
+    c = np.asarray(s["c"], dtype=float)
+    v = c[:, 2:4] if c.shape[1] >= 4 else np.gradient(c[:, :2], np.asarray(s["t_host_s"]), axis=0)
+    for name, mask in edges.regions(c[:, :2]).items():
+        out[f"samples_{name}"] = round(float(mask.mean()), 3)
+    on, cross, along = edges.directions(c[:, :2], v)
+    out["samples_on_edges"] = int(on.sum())
+    out["samples_crossing"] = round(float(cross.sum() / max(on.sum(), 1)), 3)
+    out["samples_along"] = round(float(along.sum() / max(on.sum(), 1)), 3)
+    # the final model's error on the feature cells of the test pass it was scored on
+    axes = str(run.config.get("loop", {}).get("test_axes", "x"))
+    ts = TestSet.join([cached_sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
+                                          lc.feature_radius_mm, axis=a,
+                                          noise_seed=stored_noise_stream(run.config)) for a in axes])
+    f = ts.feature
+    err = np.asarray(conditional_mse(model, ts.x(tare.normalise)[f],
+                                     ts.conditions(model.config.motion_condition)[f], reduction="none"))
+    p, vt = ts.c[f], ts.velocity()[f]
+    parts = {"all": np.ones(len(err), bool), **edges.regions(p)}
+    parts.pop("flat")
+    on, cross, along = edges.directions(p, vt)
+    parts.update(crossing=cross, along=along)
+    for name, mask in parts.items():
+        out[f"test_{name}"] = round(float(err[mask].mean()) * 1e4, 3)
+        out[f"test_n_{name}"] = int(mask.sum())
+    return out
+
+
+if __name__ == "__main__":
+    for arg in sys.argv[1:]:
+        print(json.dumps(describe(arg)), flush=True)
