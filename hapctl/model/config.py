@@ -104,6 +104,14 @@ class ModelConfig:
     """Adam (L2) weight decay."""
     steps_per_data_s: float = 20.0
     """Training budget: optimiser steps owed per second of newly collected data."""
+    replay_cell_mm: float = 0.0
+    """Balanced replay: with a cell size > 0 (mm), each optimiser step draws its batch with
+    probability inversely proportional to how many samples the trainer holds in the same square
+    cell of the scene (by position), so the batches are spread evenly over the area visited
+    however unevenly a strategy visited it: a covariate-shift correction of the training
+    distribution towards the test raster's even one (docs/science.md §26). The weights are
+    those of the samples held when a `train_for` call begins. 0: every sample alike (uniform
+    draws, the default)."""
     ema_decay: float = 0.0
     """Polyak averaging of the weights: with d > 0 the trainer also keeps an exponential moving
     average of its weights, moved (1 - d) of the way to the trained weights after every
@@ -159,6 +167,8 @@ class ModelConfig:
               f"must be >= 0, got {self.weight_decay}")
         check(math.isfinite(self.steps_per_data_s) and self.steps_per_data_s >= 0.0,
               "steps_per_data_s", f"must be >= 0, got {self.steps_per_data_s}")
+        check(math.isfinite(self.replay_cell_mm) and self.replay_cell_mm >= 0.0, "replay_cell_mm",
+              f"must be >= 0 (0: uniform draws), got {self.replay_cell_mm}")
         check(math.isfinite(self.ema_decay) and 0.0 <= self.ema_decay < 1.0, "ema_decay",
               f"must be in [0, 1), got {self.ema_decay}")
         check(math.isfinite(self.logvar_min) and math.isfinite(self.logvar_max)

@@ -1,7 +1,9 @@
 """Online training of the CVAE while data arrives, with a budget counted per second of data.
 
 `OnlineTrainer.add` may be called from a collection thread while `train_for` runs in another:
-each optimiser step draws its batch (uniformly, with replacement) from all samples added so far.
+each optimiser step draws its batch (uniformly, with replacement) from all samples added so far
+(with `config.replay_cell_mm` > 0, from those held when the call began, each with probability
+inversely proportional to the samples in its cell of the scene: `replay_weights`).
 `train_for(collected_s)` runs the steps owed for that many seconds of newly collected data,
 `config.steps_per_data_s * collected_s`, carrying the fractional remainder to the next call, so
 that how much the model trains does not depend on how fast the machine is. All randomness of
@@ -127,6 +129,16 @@ def model_from_state(state: dict[str, Any], where: str, config: ModelConfig | No
     _load_weights(model, state["model"], where)
     model.eval()
     return model
+
+
+def replay_weights(c: np.ndarray, cell_mm: float) -> np.ndarray:
+    """Draw probabilities of samples at positions `c[:, :2]` (mm) for balanced replay: each
+    sample's is 1 / (the samples in its `cell_mm` square cell), normalised, so that every
+    occupied cell is drawn from equally often."""
+    cells = np.floor(np.asarray(c, dtype=np.float64)[:, :2] / cell_mm).astype(np.int64)
+    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    w = 1.0 / counts[inverse.ravel()]
+    return w / w.sum()
 
 
 class OnlineTrainer:
@@ -297,10 +309,18 @@ class OnlineTrainer:
         batch = self.config.batch_size
         model.train()
         s_loss = s_nll = s_kl = 0.0
-        for _ in range(n_steps):
+        weights: torch.Tensor | None = None
+        if n_steps > 0 and self.config.replay_cell_mm > 0:
             x_buf, c_buf, n = self._batch_source()
+            weights = torch.from_numpy(replay_weights(c_buf[:n].numpy(), self.config.replay_cell_mm))
+        for _ in range(n_steps):
+            if weights is None:
+                x_buf, c_buf, n = self._batch_source()
             with self._step_lock:
-                idx = torch.randint(n, (batch,), generator=gen)
+                if weights is None:
+                    idx = torch.randint(n, (batch,), generator=gen)
+                else:
+                    idx = torch.multinomial(weights, batch, replacement=True, generator=gen)
                 loss, nll, kl = model.loss(x_buf[idx], c_buf[idx], generator=gen)
                 value = float(loss.item())
                 if not math.isfinite(value):

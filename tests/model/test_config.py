@@ -62,6 +62,8 @@ def test_toml_mapping_round_trip() -> None:
         ({"learning_rate_min": 2e-3}, "learning_rate_min"),
         ({"learning_rate_min": -1e-4}, "learning_rate_min"),
         ({"steps_per_data_s": math.inf}, "steps_per_data_s"),
+        ({"replay_cell_mm": -1.0}, "replay_cell_mm"),
+        ({"replay_cell_mm": math.inf}, "replay_cell_mm"),
         ({"ema_decay": 1.0}, "ema_decay"),
         ({"ema_decay": -0.1}, "ema_decay"),
         ({"ema_decay": math.nan}, "ema_decay"),

@@ -13,7 +13,7 @@ from torch import nn
 
 from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
 from hapctl.model.config import ModelConfig
-from hapctl.model.train import OnlineTrainer, config_from_checkpoint, load_model
+from hapctl.model.train import OnlineTrainer, config_from_checkpoint, load_model, replay_weights
 
 SMALL = ModelConfig(batch_size=32, steps_per_data_s=10.0)
 
@@ -372,3 +372,49 @@ def test_divergence_restores_the_average_too(rng) -> None:
         tr.train_for(0.5)
     assert _same(tr.served_model.state_dict(), good)
 
+
+
+def test_replay_weights_are_one_over_the_samples_in_a_cell() -> None:
+    c = np.array([[0.1, 0.1], [0.2, 2.4], [3.0, 0.1], [2.6, 2.4], [0.4, 0.4], [-0.1, 0.2]])
+    # cells of 2.5 mm: (0, 0) holds three samples, (1, 0) two and (-1, 0) one; each of the three
+    # cells is drawn from a third of the time
+    w = replay_weights(c, 2.5)
+    np.testing.assert_allclose(w * 3, [1 / 3, 1 / 3, 1 / 2, 1 / 2, 1 / 3, 1.0])
+    assert w.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("cell_mm, share", [(0.0, 0.1), (2.5, 0.5)])
+def test_balanced_replay_draws_every_visited_cell_equally_often(rng, cell_mm: float, share: float) -> None:
+    """900 samples in one corner of the scene and 100 in the other: uniform draws take a tenth of
+    their batches from the second, balanced replay half."""
+    x, c = _data(rng, 1000)
+    c[:900] = rng.uniform(0.0, 2.0, (900, 2))
+    c[900:] = rng.uniform(100.0, 102.0, (100, 2))
+    tr = OnlineTrainer(ModelConfig(batch_size=256, replay_cell_mm=cell_mm), seed=0)
+    tr.add(x, c)
+    drawn: list[np.ndarray] = []
+    real_loss = tr.model.loss
+
+    def recording_loss(xb, cb, generator=None):
+        drawn.append(cb[:, 0].numpy().copy())
+        return real_loss(xb, cb, generator=generator)
+
+    tr.model.loss = recording_loss  # type: ignore[method-assign]
+    tr.train_steps(20)
+    got = float(np.mean(np.concatenate(drawn) > 50.0))
+    assert got == pytest.approx(share, abs=0.03)
+
+
+def test_balanced_replay_is_bit_for_bit_repeatable_in_lockstep(rng) -> None:
+    cfg = ModelConfig(batch_size=32, steps_per_data_s=10.0, replay_cell_mm=5.0)
+    a, b = OnlineTrainer(cfg, seed=3), OnlineTrainer(cfg, seed=3)
+    for _ in range(3):
+        x, c = _data(rng, 200)
+        for tr in (a, b):
+            tr.add(x, c)
+            tr.train_for(1.0)
+    assert a.steps == b.steps == 30 and _same(_weights(a), _weights(b))
+    plain = OnlineTrainer(ModelConfig(batch_size=32, steps_per_data_s=10.0), seed=3)
+    plain.add(*a.data())
+    plain.train_for(3.0)
+    assert not _same(_weights(plain), _weights(a))
