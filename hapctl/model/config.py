@@ -112,6 +112,12 @@ class ModelConfig:
     distribution towards the test raster's even one (docs/science.md §26). The weights are
     those of the samples held when a `train_for` call begins. 0: every sample alike (uniform
     draws, the default)."""
+    replay_power: float = -1.0
+    """With `replay_cell_mm` > 0, a sample's draw probability is proportional to the samples in
+    its cell to this power: -1 spreads the batches evenly over the cells visited (balanced
+    replay), 0 draws every sample alike, +1 weighs the cells a strategy visited often more
+    still (emphasised replay, docs/science.md §26). A strategy that visits the scene evenly is
+    hardly changed by either."""
     ema_decay: float = 0.0
     """Polyak averaging of the weights: with d > 0 the trainer also keeps an exponential moving
     average of its weights, moved (1 - d) of the way to the trained weights after every
@@ -169,6 +175,8 @@ class ModelConfig:
               "steps_per_data_s", f"must be >= 0, got {self.steps_per_data_s}")
         check(math.isfinite(self.replay_cell_mm) and self.replay_cell_mm >= 0.0, "replay_cell_mm",
               f"must be >= 0 (0: uniform draws), got {self.replay_cell_mm}")
+        check(math.isfinite(self.replay_power) and -4.0 <= self.replay_power <= 4.0, "replay_power",
+              f"must be in [-4, 4], got {self.replay_power}")
         check(math.isfinite(self.ema_decay) and 0.0 <= self.ema_decay < 1.0, "ema_decay",
               f"must be in [0, 1), got {self.ema_decay}")
         check(math.isfinite(self.logvar_min) and math.isfinite(self.logvar_max)

@@ -2,8 +2,8 @@
 
 `OnlineTrainer.add` may be called from a collection thread while `train_for` runs in another:
 each optimiser step draws its batch (uniformly, with replacement) from all samples added so far
-(with `config.replay_cell_mm` > 0, from those held when the call began, each with probability
-inversely proportional to the samples in its cell of the scene: `replay_weights`).
+(with `config.replay_cell_mm` > 0, from those held when the call began, each with a probability
+set by the samples in its cell of the scene: `replay_weights`).
 `train_for(collected_s)` runs the steps owed for that many seconds of newly collected data,
 `config.steps_per_data_s * collected_s`, carrying the fractional remainder to the next call, so
 that how much the model trains does not depend on how fast the machine is. All randomness of
@@ -131,13 +131,13 @@ def model_from_state(state: dict[str, Any], where: str, config: ModelConfig | No
     return model
 
 
-def replay_weights(c: np.ndarray, cell_mm: float) -> np.ndarray:
-    """Draw probabilities of samples at positions `c[:, :2]` (mm) for balanced replay: each
-    sample's is 1 / (the samples in its `cell_mm` square cell), normalised, so that every
-    occupied cell is drawn from equally often."""
+def replay_weights(c: np.ndarray, cell_mm: float, power: float = -1.0) -> np.ndarray:
+    """Draw probabilities of samples at positions `c[:, :2]` (mm) for replay by cell: each
+    sample's is (the samples in its `cell_mm` square cell) ** power, normalised. At -1 (balanced
+    replay) every occupied cell is drawn from equally often; at 0 every sample alike."""
     cells = np.floor(np.asarray(c, dtype=np.float64)[:, :2] / cell_mm).astype(np.int64)
     _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    w = 1.0 / counts[inverse.ravel()]
+    w = counts[inverse.ravel()].astype(np.float64) ** power
     return w / w.sum()
 
 
@@ -312,7 +312,8 @@ class OnlineTrainer:
         weights: torch.Tensor | None = None
         if n_steps > 0 and self.config.replay_cell_mm > 0:
             x_buf, c_buf, n = self._batch_source()
-            weights = torch.from_numpy(replay_weights(c_buf[:n].numpy(), self.config.replay_cell_mm))
+            weights = torch.from_numpy(replay_weights(c_buf[:n].numpy(), self.config.replay_cell_mm,
+                                                      self.config.replay_power))
         for _ in range(n_steps):
             if weights is None:
                 x_buf, c_buf, n = self._batch_source()

@@ -64,6 +64,8 @@ def test_toml_mapping_round_trip() -> None:
         ({"steps_per_data_s": math.inf}, "steps_per_data_s"),
         ({"replay_cell_mm": -1.0}, "replay_cell_mm"),
         ({"replay_cell_mm": math.inf}, "replay_cell_mm"),
+        ({"replay_power": 5.0}, "replay_power"),
+        ({"replay_power": math.nan}, "replay_power"),
         ({"ema_decay": 1.0}, "ema_decay"),
         ({"ema_decay": -0.1}, "ema_decay"),
         ({"ema_decay": math.nan}, "ema_decay"),

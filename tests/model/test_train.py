@@ -381,16 +381,21 @@ def test_replay_weights_are_one_over_the_samples_in_a_cell() -> None:
     w = replay_weights(c, 2.5)
     np.testing.assert_allclose(w * 3, [1 / 3, 1 / 3, 1 / 2, 1 / 2, 1 / 3, 1.0])
     assert w.sum() == pytest.approx(1.0)
+    # power 0: every sample alike; +1: each in proportion to its cell's count (9 + 4 + 1 = 14)
+    np.testing.assert_allclose(replay_weights(c, 2.5, 0.0), np.full(6, 1 / 6))
+    np.testing.assert_allclose(replay_weights(c, 2.5, 1.0) * 14, [3, 3, 2, 2, 3, 1])
 
 
-@pytest.mark.parametrize("cell_mm, share", [(0.0, 0.1), (2.5, 0.5)])
-def test_balanced_replay_draws_every_visited_cell_equally_often(rng, cell_mm: float, share: float) -> None:
+@pytest.mark.parametrize("cell_mm, power, share", [(0.0, -1.0, 0.1), (2.5, -1.0, 0.5), (2.5, 0.0, 0.1),
+                                                    (2.5, 1.0, 0.1 * 0.1 / (0.9 * 0.9 + 0.1 * 0.1))])
+def test_replay_by_cell_draws_the_cells_as_its_power_says(rng, cell_mm: float, power: float,
+                                                          share: float) -> None:
     """900 samples in one corner of the scene and 100 in the other: uniform draws take a tenth of
-    their batches from the second, balanced replay half."""
+    their batches from the second, balanced replay half, emphasised replay (+1) 1.2 %."""
     x, c = _data(rng, 1000)
     c[:900] = rng.uniform(0.0, 2.0, (900, 2))
     c[900:] = rng.uniform(100.0, 102.0, (100, 2))
-    tr = OnlineTrainer(ModelConfig(batch_size=256, replay_cell_mm=cell_mm), seed=0)
+    tr = OnlineTrainer(ModelConfig(batch_size=256, replay_cell_mm=cell_mm, replay_power=power), seed=0)
     tr.add(x, c)
     drawn: list[np.ndarray] = []
     real_loss = tr.model.loss
@@ -402,7 +407,7 @@ def test_balanced_replay_draws_every_visited_cell_equally_often(rng, cell_mm: fl
     tr.model.loss = recording_loss  # type: ignore[method-assign]
     tr.train_steps(20)
     got = float(np.mean(np.concatenate(drawn) > 50.0))
-    assert got == pytest.approx(share, abs=0.03)
+    assert got == pytest.approx(share, abs=0.03 if share > 0.05 else 0.006)
 
 
 def test_balanced_replay_is_bit_for_bit_repeatable_in_lockstep(rng) -> None:
