@@ -15,20 +15,16 @@ It prints one JSON line per run, the fields of `results/oracle/run.py`.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
+import sys
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from hapctl.loop import engine
-from hapctl.loop.run import load_run_config, run_sim
-from hapctl.study.spec import Arm, RunKey
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from active_variant import ENTROPY_TARGET, arguments, run_seeds
 
-ENTROPY_TARGET = engine.Explorer.current_target
+from hapctl.loop import engine
 
 
 def frozen_target(freeze: int) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
@@ -58,36 +54,12 @@ def frozen_target(freeze: int) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scene", required=True)
-    ap.add_argument("--protocol", choices=("path", "time"), required=True)
-    ap.add_argument("--budget", type=float, required=True, help="mm (path) or s (time)")
-    ap.add_argument("--seeds", default="1,2,3")
-    ap.add_argument("--config", type=Path, required=True)
-    ap.add_argument("--out", type=Path, required=True)
+    ap = arguments(__doc__.split("\n\n")[0])
     ap.add_argument("--freeze", type=int, default=2, help="the episode whose target is kept (>= 1)")
     args = ap.parse_args()
     if args.freeze < 1:
         ap.error("--freeze: must be an episode with a model, >= 1")
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import torch
-
-    torch.set_num_threads(1)  # as a study's worker
-    for seed in (int(s) for s in args.seeds.split(",")):
-        engine.Explorer.current_target = frozen_target(args.freeze)  # type: ignore[method-assign]
-        key = RunKey(args.scene, Arm("active"), seed, args.protocol, args.budget)
-        cfg = load_run_config(args.config)
-        cfg = replace(cfg, loop=replace(cfg.loop, **key.loop_overrides()))  # the study's budgets
-        out = args.out / f"{args.scene}-frozen{args.freeze}-{args.protocol}-s{seed}"
-        s = run_sim(args.scene, cfg, out, overwrite=True, quiet=True)
-        print(json.dumps({"scene": args.scene, "protocol": args.protocol, "seed": seed,
-                          "freeze": args.freeze,
-                          "feature_mse": s.get("test_cond_mse_features"), "test_mse": s.get("test_mse"),
-                          "explained_features": s.get("explained_features"),
-                          "salience_auc": s.get("salience_auc"), "path_mm": s.get("path_mm"),
-                          "mean_speed_mm_s": s.get("mean_speed_mm_s"),
-                          "feature_mse_by_episode": s.get("feature_mse_by_episode"),
-                          "run_dir": str(out)}), flush=True)
+    run_seeds(args, f"frozen{args.freeze}", lambda: frozen_target(args.freeze), {"freeze": args.freeze})
 
 
 if __name__ == "__main__":

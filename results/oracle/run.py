@@ -19,21 +19,17 @@ run's summary: `test_cond_mse_features`, `salience_auc`, `path_mm`, ...).
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
+import sys
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from hapctl.loop import engine
-from hapctl.loop.run import load_run_config, run_sim
-from hapctl.model import target_from_entropy
-from hapctl.study.spec import Arm, RunKey
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from active_variant import ENTROPY_TARGET, arguments, run_seeds
 
-ENTROPY_TARGET = engine.Explorer.current_target
+from hapctl.loop import engine
+from hapctl.model import target_from_entropy
 
 
 def oracle_target(floor: float | None) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
@@ -53,38 +49,13 @@ def oracle_target(floor: float | None) -> Callable[..., tuple[np.ndarray, np.nda
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scene", required=True)
-    ap.add_argument("--protocol", choices=("path", "time"), required=True)
-    ap.add_argument("--budget", type=float, required=True, help="mm (path) or s (time)")
-    ap.add_argument("--seeds", default="1,2,3")
-    ap.add_argument("--config", type=Path, required=True)
-    ap.add_argument("--out", type=Path, required=True)
+    ap = arguments(__doc__.split("\n\n")[0])
     ap.add_argument("--floor", type=float, default=None,
                     help="the share of the target's mass off the features (default: the loop's "
                          "exploration floor, 0.05)")
     args = ap.parse_args()
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    import torch
-
-    torch.set_num_threads(1)  # as a study's worker
-    engine.Explorer.current_target = oracle_target(args.floor)  # type: ignore[method-assign]
-    for seed in (int(s) for s in args.seeds.split(",")):
-        key = RunKey(args.scene, Arm("active"), seed, args.protocol, args.budget)
-        cfg = load_run_config(args.config)
-        cfg = replace(cfg, loop=replace(cfg.loop, **key.loop_overrides()))  # the study's budgets
-        out = args.out / f"{args.scene}-oracle-{args.protocol}-s{seed}"
-        if args.floor is not None:
-            out = out.with_name(out.name + f"-floor{args.floor:g}")
-        s = run_sim(args.scene, cfg, out, overwrite=True, quiet=True)
-        print(json.dumps({"scene": args.scene, "protocol": args.protocol, "seed": seed,
-                          "floor": args.floor,
-                          "feature_mse": s.get("test_cond_mse_features"), "test_mse": s.get("test_mse"),
-                          "explained_features": s.get("explained_features"),
-                          "salience_auc": s.get("salience_auc"), "path_mm": s.get("path_mm"),
-                          "mean_speed_mm_s": s.get("mean_speed_mm_s"),
-                          "feature_mse_by_episode": s.get("feature_mse_by_episode"),
-                          "run_dir": str(out)}), flush=True)
+    name = "oracle" if args.floor is None else f"oracle-floor{args.floor:g}"
+    run_seeds(args, name, lambda: oracle_target(args.floor), {"floor": args.floor})
 
 
 if __name__ == "__main__":
