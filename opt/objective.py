@@ -105,10 +105,15 @@ class Objective:
         self._key = None  # new parameters: the cached evaluation is stale
 
     # -- statistics of a path (for histories and reports)
+    def _kernels(self, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(dX, dY, Gx, Gy): the grid's offsets from the points and the Gaussian kernels."""
+        dX = self.s[:, None] - px[None, :]
+        dY = self.s[:, None] - py[None, :]
+        return dX, dY, np.exp(-(dX**2) / (2 * self.sx2)), np.exp(-(dY**2) / (2 * self.sy2))
+
     def kernel_stats(self, px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:
         """``Gy diag(w) Gx^T`` for points in normalised units and weights summing to 1."""
-        Gx = np.exp(-((self.s[:, None] - px[None, :]) ** 2) / (2 * self.sx2))
-        Gy = np.exp(-((self.s[:, None] - py[None, :]) ** 2) / (2 * self.sy2))
+        _, _, Gx, Gy = self._kernels(px, py)
         return (Gy * w[None, :]) @ Gx.T
 
     def fourier_stats(self, px: np.ndarray, py: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -128,8 +133,7 @@ class Objective:
     def heading_stats(self, px: np.ndarray, py: np.ndarray, vx: np.ndarray, vy: np.ndarray,
                       w: np.ndarray) -> np.ndarray:
         """(3, n, n): ``Gy diag(w f_k) Gx^T`` of the velocity moments f (see the module)."""
-        Gx = np.exp(-((self.s[:, None] - px[None, :]) ** 2) / (2 * self.sx2))
-        Gy = np.exp(-((self.s[:, None] - py[None, :]) ** 2) / (2 * self.sy2))
+        _, _, Gx, Gy = self._kernels(px, py)
         f = self._moments(np.asarray(vx, float), np.asarray(vy, float))
         return np.stack([(Gy * (w * fk)[None, :]) @ Gx.T for fk in f])
 
@@ -147,10 +151,7 @@ class Objective:
         c: dict[str, object] = {"px": px, "py": py}
         f = 0.0
         if self.kl_weight or self.heading_weight:
-            dX = self.s[:, None] - px[None, :]
-            dY = self.s[:, None] - py[None, :]
-            Gx = np.exp(-(dX**2) / (2 * self.sx2))
-            Gy = np.exp(-(dY**2) / (2 * self.sy2))
+            dX, dY, Gx, Gy = self._kernels(px, py)
             c.update(dX=dX, dY=dY, Gx=Gx, Gy=Gy)
         if self.kl_weight:
             Gyw = Gy * w[None, :]

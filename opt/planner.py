@@ -187,8 +187,7 @@ class Coverage:
 
     def __add__(self, other: Coverage) -> Coverage:
         if (self.Q.shape != other.Q.shape or self.C.shape != other.C.shape
-                or (self.H is None) != (other.H is None)
-                or (self.H is not None and other.H is not None and self.H.shape != other.H.shape)):
+                or getattr(self.H, "shape", None) != getattr(other.H, "shape", None)):
             raise ValueError("coverages come from planners with different grids")
         total = self.duration_s + other.duration_s
         if total <= 0:

@@ -309,14 +309,13 @@ class OnlineTrainer:
         batch = self.config.batch_size
         model.train()
         s_loss = s_nll = s_kl = 0.0
-        weights: torch.Tensor | None = None
-        if n_steps > 0 and self.config.replay_cell_mm > 0:
-            x_buf, c_buf, n = self._batch_source()
-            weights = torch.from_numpy(replay_weights(c_buf[:n].numpy(), self.config.replay_cell_mm,
-                                                      self.config.replay_power))
+        # replay by cell draws from the samples held now, with their weights; else every step
+        # draws from all samples held at that step
+        held = self._batch_source() if n_steps > 0 and self.config.replay_cell_mm > 0 else None
+        weights = None if held is None else torch.from_numpy(replay_weights(
+            held[1][: held[2]].numpy(), self.config.replay_cell_mm, self.config.replay_power))
         for _ in range(n_steps):
-            if weights is None:
-                x_buf, c_buf, n = self._batch_source()
+            x_buf, c_buf, n = held or self._batch_source()
             with self._step_lock:
                 if weights is None:
                     idx = torch.randint(n, (batch,), generator=gen)
