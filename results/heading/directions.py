@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from hapctl.loop.testset import TestSet, cached_sim_testset, stored_noise_stream
+from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model.evaluate import conditional_mse
-from hapctl.study.diagnostics import load_sim_run
+from hapctl.study.diagnostics import load_sim_run, sample_conditions
 
 SMOOTH_MM = 1.5
 CROSS, ALONG = 0.7, 0.3
@@ -72,10 +72,9 @@ def describe(path: str) -> dict[str, Any]:
     lc = cfg.loop
     edges = Edges(scene, lc.feature_radius_mm)
     out: dict[str, Any] = {"run": path.rstrip("/").split("/")[-1]}
-    # the samples the model trained on (velocity from consecutive true-clock positions)
-    s = run.samples()
-    c = np.asarray(s["c"], dtype=float)
-    v = c[:, 2:4] if c.shape[1] >= 4 else np.gradient(c[:, :2], np.asarray(s["t_host_s"]), axis=0)
+    # the samples the model trained on, with the velocities it took
+    c = np.concatenate([sample_conditions(ep.samples, True)[1] for ep in run.episodes]).astype(float)
+    v = c[:, 2:4]
     for name, mask in edges.regions(c[:, :2]).items():
         out[f"samples_{name}"] = round(float(mask.mean()), 3)
     on, cross, along = edges.directions(c[:, :2], v)
@@ -84,9 +83,8 @@ def describe(path: str) -> dict[str, Any]:
     out["samples_along"] = round(float(along.sum() / max(on.sum(), 1)), 3)
     # the final model's error on the feature cells of the test pass it was scored on
     axes = str(run.config.get("loop", {}).get("test_axes", "x"))
-    ts = TestSet.join([cached_sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
-                                          lc.feature_radius_mm, axis=a,
-                                          noise_seed=stored_noise_stream(run.config)) for a in axes])
+    ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm,
+                     axes, noise_seed=stored_noise_stream(run.config))
     f = ts.feature
     err = np.asarray(conditional_mse(model, ts.x(tare.normalise)[f],
                                      ts.conditions(model.config.motion_condition)[f], reduction="none"))
