@@ -22,6 +22,11 @@ random walk with `[loop] ceiling_max_steps = 0` will do.
     python results/ceiling-bound/noiseless.py RUN
     python results/ceiling-bound/noiseless.py RUN --model '{"nll_beta": 1.0}'
     python results/ceiling-bound/noiseless.py RUN --score ACTIVE_RUN RANDOM_RUN
+    python results/ceiling-bound/noiseless.py RUN --regions [--score ...]
+
+With --regions every feature-cell figure is also given by region of the feature cells, as
+`results/heading/directions.py` splits them (`near_edge`, `interior`, `outer`; docs/science.md
+§26-§27): `..._features_by_region_1e4`.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -47,6 +53,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     run_arguments(ap)
     ap.add_argument("--score", type=Path, nargs="+", default=[], help="runs whose final models to score")
+    ap.add_argument("--regions", action="store_true", help="split the feature-cell figures by region")
     a, run, scene, cfg, model_config = parse_run(ap)
     lc = cfg.loop
     motion = model_config.motion_condition
@@ -61,10 +68,12 @@ def main() -> None:
     xn, xc = noisy.x(tare.normalise), clean.x(tare.normalise)
     cond = noisy.conditions(motion)
     f = noisy.feature
+    regions = feature_regions(scene, lc.feature_radius_mm, noisy.c[f]) if a.regions else {}
 
-    def score(model: object, x: np.ndarray) -> tuple[float, float]:
+    def score(model: object, x: np.ndarray) -> tuple[float, float, dict[str, float]]:
         per = np.asarray(conditional_mse(model, x, cond, reduction="none"))
-        return round(float(per[f].mean()) * 1e4, 4), round(float(per.mean()) * 1e4, 4)
+        by = {k: round(float(per[f][m].mean()) * 1e4, 4) for k, m in regions.items()}
+        return round(float(per[f].mean()) * 1e4, 4), round(float(per.mean()) * 1e4, 4), by
 
     out: dict[str, object] = {"model": json.loads(a.model), "windows": len(xn),
                               "feature_windows": int(f.sum()),
@@ -82,19 +91,38 @@ def main() -> None:
             t = Tare.from_mapping(last.alignment["tare"])
             on_noisy = score(model, noisy.x(t.normalise))
             on_clean = score(model, clean.x(t.normalise))
-            out[str(path)] = {"strategy": other.config["loop"]["strategy"],
-                              "on_noisy_features_1e4": on_noisy[0], "on_noisy_all_1e4": on_noisy[1],
-                              "on_noiseless_features_1e4": on_clean[0], "on_noiseless_all_1e4": on_clean[1]}
+            out[str(path)] = {"strategy": other.config["loop"]["strategy"], **figures(on_noisy, on_clean)}
         print(json.dumps(out))
         return
     for name, x in (("trained_noisy", xn), ("trained_noiseless", xc)):
         t0 = time.time()
         model, steps = train_to_convergence(model_config, x, cond, lc.seed, a.max_steps)
         on_noisy, on_clean = score(model, xn), score(model, xc)
-        out[name] = {"steps": steps, "wall_s": round(time.time() - t0),
-                     "on_noisy_features_1e4": on_noisy[0], "on_noisy_all_1e4": on_noisy[1],
-                     "on_noiseless_features_1e4": on_clean[0], "on_noiseless_all_1e4": on_clean[1]}
+        out[name] = {"steps": steps, "wall_s": round(time.time() - t0), **figures(on_noisy, on_clean)}
     print(json.dumps(out))
+
+
+def figures(on_noisy: tuple[float, float, dict[str, float]],
+            on_clean: tuple[float, float, dict[str, float]]) -> dict[str, object]:
+    """A model's scores as the output's fields (the regions' only when they were asked for)."""
+    out: dict[str, object] = {}
+    for name, (features, whole, by) in (("noisy", on_noisy), ("noiseless", on_clean)):
+        out[f"on_{name}_features_1e4"] = features
+        out[f"on_{name}_all_1e4"] = whole
+        if by:
+            out[f"on_{name}_features_by_region_1e4"] = by
+    return out
+
+
+def feature_regions(scene: object, radius_mm: float, c: np.ndarray) -> dict[str, np.ndarray]:
+    """The feature windows' regions (`near_edge`, `interior`, `outer`) from the heading folder's
+    `Edges`, so that both scripts split the feature cells alike."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "heading"))
+    from directions import Edges
+
+    regions = Edges(scene, radius_mm).regions(c)
+    regions.pop("flat")  # feature windows only: empty
+    return regions
 
 
 if __name__ == "__main__":

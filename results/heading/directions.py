@@ -9,9 +9,12 @@ object farther from its edges ("interior"), and the rest of the 5 mm band ("oute
 2.5-5 mm from an object).
 
     python results/heading/directions.py RUN [RUN ...]   # study run folders (with store/)
+    python results/heading/directions.py --episodes RUN [RUN ...]
 
 One JSON line per run: the samples' shares and directions, and the feature-cell test MSE of the
-final model (x 1e-4) by region and direction, on the test pass the run was scored on.
+final model (x 1e-4) by region and direction, on the test pass the run was scored on. With
+--episodes, one line per episode instead: the samples of the run up to the end of that episode,
+and that episode's model (docs/science.md §27).
 """
 
 from __future__ import annotations
@@ -23,9 +26,10 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from hapctl.loop.tare import Tare
 from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model.evaluate import conditional_mse
-from hapctl.study.diagnostics import load_sim_run, sample_conditions
+from hapctl.study.diagnostics import load_sim_run, model_from_checkpoint, sample_conditions
 
 SMOOTH_MM = 1.5
 CROSS, ALONG = 0.7, 0.3
@@ -67,13 +71,30 @@ class Edges:
                 "flat": ~feature}
 
 
-def describe(path: str) -> dict[str, Any]:
+def describe(path: str, episodes: bool = False) -> list[dict[str, Any]]:
+    """The run's line, or with `episodes` one line per episode (its model, the samples so far)."""
     run, scene, cfg, model, tare = load_sim_run(path)
+    if not episodes:
+        return [_describe(path, run, scene, cfg, model, tare, len(run.episodes), None)]
+    lines = []
+    for k, ep in enumerate(run.episodes):
+        if ep.checkpoint is None:
+            continue
+        model = model_from_checkpoint(ep.checkpoint, f"{path} episode {ep.index}")
+        tare = Tare.from_mapping(ep.alignment["tare"])
+        lines.append(_describe(path, run, scene, cfg, model, tare, k + 1, ep.index))
+    return lines
+
+
+def _describe(path: str, run: Any, scene: Any, cfg: Any, model: Any, tare: Any, n_episodes: int,
+              episode: int | None) -> dict[str, Any]:
     lc = cfg.loop
     edges = Edges(scene, lc.feature_radius_mm)
     out: dict[str, Any] = {"run": path.rstrip("/").split("/")[-1]}
+    if episode is not None:
+        out["episode"] = episode
     # the samples the model trained on, with the velocities it took
-    c = np.concatenate([sample_conditions(ep.samples, True)[1] for ep in run.episodes]).astype(float)
+    c = np.concatenate([sample_conditions(ep.samples, True)[1] for ep in run.episodes[:n_episodes]]).astype(float)
     v = c[:, 2:4]
     for name, mask in edges.regions(c[:, :2]).items():
         out[f"samples_{name}"] = round(float(mask.mean()), 3)
@@ -100,5 +121,8 @@ def describe(path: str) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    for arg in sys.argv[1:]:
-        print(json.dumps(describe(arg)), flush=True)
+    args = sys.argv[1:]
+    per_episode = "--episodes" in args
+    for arg in (a for a in args if a != "--episodes"):
+        for line in describe(arg, per_episode):
+            print(json.dumps(line), flush=True)
