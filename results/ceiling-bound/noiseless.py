@@ -80,6 +80,8 @@ def main() -> None:
                               # what the noise adds: noisy against noiseless windows, per value
                               "noise_features_1e4": round(float(((xn - xc)[f] ** 2).mean()) * 1e4, 4),
                               "signal_var_features_1e4": round(float(xc[f].var(axis=0).mean()) * 1e4, 4)}
+    if regions:
+        out["feature_windows_by_region"] = {k: int(m.sum()) for k, m in regions.items()}
     if a.score:
         for path in a.score:
             other = load(path)
