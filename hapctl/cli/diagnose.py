@@ -24,7 +24,7 @@ def diagnose(
     converged: bool = typer.Option(False, "--converged", help="Instead, train a fresh model offline to convergence on each run's own samples (the reference ceiling's procedure) and score it beside the run's final model on its test set: what the strategy collected, apart from how well the online trainer used it (minutes per run)."),
     max_steps: int = typer.Option(20_000, "--max-steps", help="With --converged: most optimiser steps of the offline model."),
     truth: Path = typer.Option(None, "--truth", help="Instead, score a rig run's labels against the virtual rig's ground truth (the CSV of `hapctl sim serve --truth`), per episode: rms, median and 95th percentile distance (mm)."),
-    json_out: bool = typer.Option(False, "--json", help="Print the rows as JSON on the last line."),
+    json_out: bool = typer.Option(False, "--json", help="Print the rows as JSON on the last line (for a study with --test-axis or --converged, with each figure and ratio seed by seed too: `<name>_by_seed`)."),
 ) -> None:
     """Per episode of a run, or per scene and arm of a study (medians over seeds): the target's
     share of mass on its top 10 % of cells and on the feature cells, the overlap of consecutive

@@ -416,8 +416,9 @@ def _per_arm(out: str | Path, score: Any, names: tuple[str, ...], reported: str,
              default_arm: str | None = None) -> list[dict[str, Any]]:
     """`score(run_dir)` for every run of a study; per scene, protocol and arm the median over
     seeds of each `names` figure and of the default arm's figure over the arm's (`ratio_<name>`,
-    paired by seed), and the largest relative disagreement of the figure `reported` names with
-    the run's own."""
+    paired by seed), each also seed by seed (`<name>_by_seed`, `ratio_<name>_by_seed`: seed ->
+    value), and the largest relative disagreement of the figure `reported` names with the run's
+    own."""
     from hapctl.study import load_rows
 
     runs = load_rows(out)
@@ -432,11 +433,14 @@ def _per_arm(out: str | Path, score: Any, names: tuple[str, ...], reported: str,
         seeds = sorted(k[3] for k in scores if k[:3] == (scene, protocol, arm))
         row: dict[str, Any] = {"scene": scene, "protocol": protocol, "arm": arm, "seeds": len(seeds)}
         for name in names:
-            row[name] = float(np.median([scores[(scene, protocol, arm, s)][name] for s in seeds]))
-            paired = [scores[(scene, protocol, default, s)][name] / scores[(scene, protocol, arm, s)][name]
-                      for s in seeds if (scene, protocol, default, s) in scores]
-            row["ratio_" + name.removeprefix("feature_mse_")] = (
-                float(np.median(paired)) if paired and arm != default else math.nan)
+            by_seed = {s: float(scores[(scene, protocol, arm, s)][name]) for s in seeds}
+            paired = {s: scores[(scene, protocol, default, s)][name] / by_seed[s]
+                      for s in seeds if (scene, protocol, default, s) in scores and arm != default}
+            ratio = "ratio_" + name.removeprefix("feature_mse_")
+            row[name] = float(np.median(list(by_seed.values())))
+            row[ratio] = float(np.median(list(paired.values()))) if paired else math.nan
+            row[name + "_by_seed"] = by_seed
+            row[ratio + "_by_seed"] = paired
         row["largest_disagreement_with_reported"] = max(
             abs(sc[reported.format(**sc)] / sc["reported"] - 1.0)
             for sc in (scores[(scene, protocol, arm, s)] for s in seeds))

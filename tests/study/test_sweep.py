@@ -263,3 +263,10 @@ def test_diagnose_converged_scores_the_online_model_as_the_run_did(local_study, 
     arms = {r["arm"]: r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
     assert set(arms) == {"random", "raster"} and all(r["largest_disagreement_with_reported"] < 1e-6 for r in arms.values())
     assert arms["random"]["ratio_converged"] is None and arms["raster"]["ratio_converged"] > 0
+    # seed by seed too: the medians are of these, and each ratio pairs the two arms' figures by seed
+    raster, random = arms["raster"], arms["random"]
+    assert set(raster["feature_mse_converged_by_seed"]) == {"1", "2"} and random["ratio_converged_by_seed"] == {}
+    assert raster["ratio_converged"] == pytest.approx(np.median(list(raster["ratio_converged_by_seed"].values())))
+    for seed, ratio in raster["ratio_converged_by_seed"].items():
+        assert ratio == pytest.approx(random["feature_mse_converged_by_seed"][seed]
+                                      / raster["feature_mse_converged_by_seed"][seed], rel=1e-9)
