@@ -52,16 +52,16 @@ def main() -> None:
         if not seeds:
             continue
         n = min(len(curves[(scene, "active", s)]["all"]) for s in seeds)
+        unit = ends[(scene, "active", seeds[0])][1]
         for i in range(n):
-            cells, at = [], []
+            at = [ends[(scene, "active", s)][0][i] for s in seeds]  # active's episode ends
+            cells = []
             for g in REGIONS:
                 q = []
-                for s in seeds:
-                    b, unit = ends[(scene, "active", s)]
-                    rb, _ = ends[(scene, "random", s)]
+                for s, b in zip(seeds, at, strict=True):
+                    rb = ends[(scene, "random", s)][0]
                     rm = np.log(curves[(scene, "random", s)][g])
-                    q.append(curves[(scene, "active", s)][g][i] / float(np.exp(np.interp(b[i], rb, rm))))
-                    at.append(b[i])
+                    q.append(curves[(scene, "active", s)][g][i] / float(np.exp(np.interp(b, rb, rm))))
                 cells.append(", ".join(f"{x:.2f}" for x in q) + f"; **{np.median(q):.2f}**")
             print(f"| {scene} | {np.median(at):.1f} {unit} | " + " | ".join(cells) + " |")
 
