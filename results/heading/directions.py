@@ -72,52 +72,47 @@ class Edges:
 
 
 def describe(path: str, episodes: bool = False) -> list[dict[str, Any]]:
-    """The run's line, or with `episodes` one line per episode (its model, the samples so far)."""
+    """The run's line, or with `episodes` one line per episode (its model, the samples so far).
+    The scene's edges, the test pass and its windows' regions are the run's, found once."""
     run, scene, cfg, model, tare = load_sim_run(path)
-    if not episodes:
-        return [_describe(path, run, scene, cfg, model, tare, len(run.episodes), None)]
-    lines = []
-    for k, ep in enumerate(run.episodes):
-        if ep.checkpoint is None:
-            continue
-        model = model_from_checkpoint(ep.checkpoint, f"{path} episode {ep.index}")
-        tare = Tare.from_mapping(ep.alignment["tare"])
-        lines.append(_describe(path, run, scene, cfg, model, tare, k + 1, ep.index))
-    return lines
-
-
-def _describe(path: str, run: Any, scene: Any, cfg: Any, model: Any, tare: Any, n_episodes: int,
-              episode: int | None) -> dict[str, Any]:
     lc = cfg.loop
     edges = Edges(scene, lc.feature_radius_mm)
-    out: dict[str, Any] = {"run": path.rstrip("/").split("/")[-1]}
-    if episode is not None:
-        out["episode"] = episode
-    # the samples the model trained on, with the velocities it took
-    c = np.concatenate([sample_conditions(ep.samples, True)[1] for ep in run.episodes[:n_episodes]]).astype(float)
-    v = c[:, 2:4]
-    for name, mask in edges.regions(c[:, :2]).items():
-        out[f"samples_{name}"] = round(float(mask.mean()), 3)
-    on, cross, along = edges.directions(c[:, :2], v)
-    out["samples_on_edges"] = int(on.sum())
-    out["samples_crossing"] = round(float(cross.sum() / max(on.sum(), 1)), 3)
-    out["samples_along"] = round(float(along.sum() / max(on.sum(), 1)), 3)
-    # the final model's error on the feature cells of the test pass it was scored on
+    # the samples the model trained on, with the velocities it took, episode by episode
+    conds = [sample_conditions(ep.samples, True)[1].astype(float) for ep in run.episodes]
+    # the feature cells of the test pass the run was scored on, by region and direction
     axes = str(run.config.get("loop", {}).get("test_axes", "x"))
     ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm,
                      axes, noise_seed=stored_noise_stream(run.config))
     f = ts.feature
-    err = np.asarray(conditional_mse(model, ts.x(tare.normalise)[f],
-                                     ts.conditions(model.config.motion_condition)[f], reduction="none"))
-    p, vt = ts.c[f], ts.velocity()[f]
-    parts = {"all": np.ones(len(err), bool), **edges.regions(p)}
+    p = ts.c[f]
+    parts = {"all": np.ones(len(p), bool), **edges.regions(p)}
     parts.pop("flat")
-    on, cross, along = edges.directions(p, vt)
+    _, cross, along = edges.directions(p, ts.velocity()[f])
     parts.update(crossing=cross, along=along)
-    for name, mask in parts.items():
-        out[f"test_{name}"] = round(float(err[mask].mean()) * 1e4, 3)
-        out[f"test_n_{name}"] = int(mask.sum())
-    return out
+
+    def line(model: Any, tare: Any, n_episodes: int, episode: int | None) -> dict[str, Any]:
+        out: dict[str, Any] = {"run": path.rstrip("/").split("/")[-1]}
+        if episode is not None:
+            out["episode"] = episode
+        c = np.concatenate(conds[:n_episodes])
+        for name, mask in edges.regions(c[:, :2]).items():
+            out[f"samples_{name}"] = round(float(mask.mean()), 3)
+        on, cross, along = edges.directions(c[:, :2], c[:, 2:4])
+        out["samples_on_edges"] = int(on.sum())
+        out["samples_crossing"] = round(float(cross.sum() / max(on.sum(), 1)), 3)
+        out["samples_along"] = round(float(along.sum() / max(on.sum(), 1)), 3)
+        err = np.asarray(conditional_mse(model, ts.x(tare.normalise)[f],
+                                         ts.conditions(model.config.motion_condition)[f], reduction="none"))
+        for name, mask in parts.items():
+            out[f"test_{name}"] = round(float(err[mask].mean()) * 1e4, 3)
+            out[f"test_n_{name}"] = int(mask.sum())
+        return out
+
+    if not episodes:
+        return [line(model, tare, len(run.episodes), None)]
+    return [line(model_from_checkpoint(ep.checkpoint, f"{path} episode {ep.index}"),
+                 Tare.from_mapping(ep.alignment["tare"]), k + 1, ep.index)
+            for k, ep in enumerate(run.episodes) if ep.checkpoint is not None]
 
 
 if __name__ == "__main__":
