@@ -30,6 +30,17 @@ HERE = Path(__file__).parent
 AXIS = {"path": ("path_mm_by_episode", 1e-3, "m"), "time": ("time_s_by_episode", 1.0, "s")}
 
 
+def episode_ends(row: dict[str, str]) -> np.ndarray:
+    """A results.csv row's budget at each episode end, in m (path) or s (time)."""
+    key, scale, _ = AXIS[row["protocol"]]
+    return np.array(row[key].split(), dtype=float) * scale
+
+
+def at_budget(budget: float, ends: np.ndarray, mse: np.ndarray) -> float:
+    """A curve of MSE by episode end read at `budget`, linearly in log MSE between its ends."""
+    return float(np.exp(np.interp(budget, ends, np.log(mse))))
+
+
 def curves(folder: Path, strategy: str) -> dict[tuple[str, str, int], tuple[np.ndarray, np.ndarray]]:
     """(scene, protocol, seed) -> (budget at each episode end, feature-cell MSE there)."""
     out = {}
@@ -37,8 +48,7 @@ def curves(folder: Path, strategy: str) -> dict[tuple[str, str, int], tuple[np.n
         for r in csv.DictReader(path.open()):
             if r["strategy"] != strategy or r["protocol"] not in AXIS:
                 continue
-            key, scale, _ = AXIS[r["protocol"]]
-            budget = np.array(r[key].split(), dtype=float) * scale
+            budget = episode_ends(r)
             mse = np.array(r["feature_mse_by_episode"].split(), dtype=float)
             if len(budget) != len(mse) or len(mse) == 0:
                 sys.exit(f"error: {path}: run {r['run_id']} has {len(budget)} episode ends and "
@@ -63,7 +73,7 @@ def ratios(active: dict, random: dict) -> list[dict]:
                 if b[i] > rb[-1] * 1.01:
                     break  # past the random walk's last episode: nothing to compare with
                 budgets.append(b[i])
-                q.append(m[i] / float(np.exp(np.interp(b[i], rb, np.log(rm)))))
+                q.append(m[i] / at_budget(b[i], rb, rm))
             if len(q) == len(seeds):
                 rows.append({"scene": scene, "protocol": protocol, "episode": i,
                              "budget": float(np.median(budgets)), "unit": AXIS[protocol][2],

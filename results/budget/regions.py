@@ -18,9 +18,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from by_budget import AXIS, at_budget, episode_ends  # the sibling script
 
 REGIONS = ("all", "near_edge", "interior", "outer")
-AXIS = {"path": ("path_mm_by_episode", 1e-3, "m"), "time": ("time_s_by_episode", 1.0, "s")}
 
 
 def main() -> None:
@@ -31,9 +31,8 @@ def main() -> None:
     budget: dict[str, tuple[np.ndarray, str, str, int, str]] = {}
     for path in a.results:
         for r in csv.DictReader(path.open()):
-            key, scale, unit = AXIS[r["protocol"]]
-            budget[r["run_id"]] = (np.array(r[key].split(), dtype=float) * scale, r["scene"],
-                                   r["strategy"], int(r["seed"]), unit)
+            budget[r["run_id"]] = (episode_ends(r), r["scene"], r["strategy"], int(r["seed"]),
+                                   AXIS[r["protocol"]][2])
     curves: dict[tuple[str, str, int], dict[str, list[float]]] = {}
     for line in a.lines.open():
         d = json.loads(line)
@@ -60,8 +59,8 @@ def main() -> None:
                 q = []
                 for s, b in zip(seeds, at, strict=True):
                     rb = ends[(scene, "random", s)][0]
-                    rm = np.log(curves[(scene, "random", s)][g])
-                    q.append(curves[(scene, "active", s)][g][i] / float(np.exp(np.interp(b, rb, rm))))
+                    rm = np.asarray(curves[(scene, "random", s)][g])
+                    q.append(curves[(scene, "active", s)][g][i] / at_budget(b, rb, rm))
                 cells.append(", ".join(f"{x:.2f}" for x in q) + f"; **{np.median(q):.2f}**")
             print(f"| {scene} | {np.median(at):.1f} {unit} | " + " | ".join(cells) + " |")
 
