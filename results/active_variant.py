@@ -34,10 +34,11 @@ def arguments(description: str) -> argparse.ArgumentParser:
 
 
 def run_seeds(args: argparse.Namespace, name: str, target: Callable[[], Callable[..., Any]],
-              extra: dict[str, Any]) -> None:
+              extra: dict[str, Any],
+              after: Callable[[Path], dict[str, Any]] | None = None) -> None:
     """One `active` run per seed of `args`, with `Explorer.current_target` set to a fresh
     `target()` for each, in `args.out / f"{scene}-{name}-{protocol}-s{seed}"`; prints one JSON
-    line per run (`extra`, then the run's summary figures)."""
+    line per run (`extra`, then the run's summary figures, then `after(run_dir)` if given)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
@@ -55,4 +56,4 @@ def run_seeds(args: argparse.Namespace, name: str, target: Callable[[], Callable
                           "salience_auc": s.get("salience_auc"), "path_mm": s.get("path_mm"),
                           "mean_speed_mm_s": s.get("mean_speed_mm_s"),
                           "feature_mse_by_episode": s.get("feature_mse_by_episode"),
-                          "run_dir": str(out)}), flush=True)
+                          "run_dir": str(out), **(after(out) if after else {})}), flush=True)
