@@ -1,6 +1,6 @@
 """Run `active` with its target replaced, seed by seed, as a study's worker would: the shared
 part of the diagnostic scripts that swap `Explorer.current_target` (results/oracle/run.py,
-results/frozen-target/run.py). Not a strategy: the library keeps its targets; these scripts
+results/error-oracle/run.py, results/frozen-target/run.py, results/outer-band/run.py). Not a strategy: the library keeps its targets; these scripts
 only read what a different target would do.
 """
 
@@ -31,6 +31,19 @@ def arguments(description: str) -> argparse.ArgumentParser:
     ap.add_argument("--config", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
     return ap
+
+
+def add_floor(ap: argparse.ArgumentParser, share_of: str) -> None:
+    """`--floor`: the share of the target's mass on `share_of` (default: the loop's exploration
+    floor, as `target_from_entropy` takes it)."""
+    ap.add_argument("--floor", type=float, default=None,
+                    help=f"the share of the target's mass {share_of} (default: the loop's "
+                         "exploration floor, 0.05)")
+
+
+def variant_name(base: str, floor: float | None) -> str:
+    """The runs' name: `base`, or `base-floorF` with a `--floor`."""
+    return base if floor is None else f"{base}-floor{floor:g}"
 
 
 def run_seeds(args: argparse.Namespace, name: str, target: Callable[[], Callable[..., Any]],

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from active_variant import ENTROPY_TARGET, arguments, run_seeds
+from active_variant import ENTROPY_TARGET, add_floor, arguments, run_seeds, variant_name
 
 from hapctl.loop import engine
 from hapctl.model import conditional_mse, target_from_entropy
@@ -84,11 +84,9 @@ def feature_shares(run_dir: Path, mask: np.ndarray) -> list[float]:
 
 def main() -> None:
     ap = arguments(__doc__.split("\n\n")[0])
-    ap.add_argument("--floor", type=float, default=None,
-                    help="the share of the target's mass on the lower half of the map (default: "
-                         "the loop's exploration floor, 0.05)")
+    add_floor(ap, "on the lower half of the map")
     args = ap.parse_args()
-    name = "error-oracle" if args.floor is None else f"error-oracle-floor{args.floor:g}"
+    name = variant_name("error-oracle", args.floor)
     mask: list[np.ndarray] = []
 
     def fresh() -> Callable[..., tuple[np.ndarray, np.ndarray]]:

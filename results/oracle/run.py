@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from active_variant import ENTROPY_TARGET, arguments, run_seeds
+from active_variant import ENTROPY_TARGET, add_floor, arguments, run_seeds, variant_name
 
 from hapctl.loop import engine
 from hapctl.model import target_from_entropy
@@ -50,12 +50,10 @@ def oracle_target(floor: float | None) -> Callable[..., tuple[np.ndarray, np.nda
 
 def main() -> None:
     ap = arguments(__doc__.split("\n\n")[0])
-    ap.add_argument("--floor", type=float, default=None,
-                    help="the share of the target's mass off the features (default: the loop's "
-                         "exploration floor, 0.05)")
+    add_floor(ap, "off the features")
     args = ap.parse_args()
-    name = "oracle" if args.floor is None else f"oracle-floor{args.floor:g}"
-    run_seeds(args, name, lambda: oracle_target(args.floor), {"floor": args.floor})
+    run_seeds(args, variant_name("oracle", args.floor), lambda: oracle_target(args.floor),
+              {"floor": args.floor})
 
 
 if __name__ == "__main__":
