@@ -13,8 +13,8 @@ which is what the feature-cell MSE scores. The model still trains online on what
 reads, the entropy map is still computed and reported, and the run is scored on the same test
 pass. It is a diagnostic, not a strategy: no deployment has the scene's test pass while it
 explores. An estimate of the same map from the loop's own fresh samples (their error before the
-model trains on them) is the strategy it would point to; if this oracle misses the bar, that
-estimate would too.
+model trains on them) is the strategy it would point to: a noisier estimate of the same map,
+not expected to do better than this oracle.
 
     python results/error-oracle/run.py --scene leaf --protocol path --budget 12000 \\
         --seeds 1,2,3 --config results/replicate/study.toml --out runs/error-oracle/12m
