@@ -1,7 +1,8 @@
 """Run `active` with its target replaced, seed by seed, as a study's worker would: the shared
 part of the diagnostic scripts that swap `Explorer.current_target` (results/oracle/run.py,
-results/error-oracle/run.py, results/frozen-target/run.py, results/outer-band/run.py). Not a strategy: the library keeps its targets; these scripts
-only read what a different target would do.
+results/error-oracle/run.py, results/frozen-target/run.py, results/outer-band/run.py). Not a
+strategy: the library keeps its targets; these scripts only read what a different target would
+do.
 """
 
 from __future__ import annotations

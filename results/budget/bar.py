@@ -37,8 +37,9 @@ def main() -> None:
             sys.exit(f"error: {study}: no results.csv")
         for r in csv.DictReader((study / "results.csv").open()):
             rs[(r["scene"], r["protocol"], r["strategy"], int(r["seed"]))] = (study, r)
-    print("| scene | protocol | budget | active / random by seed | median | explained, features, active "
-          "(worst) | AUC active (median) | test MSE last / first (worst) | label error (worst, mm) |")
+    print("| scene | protocol | budget | active / random by seed | median | explained, features, "
+          "active (worst) | AUC active (median) | test MSE last / first (worst) | label error "
+          "(worst, mm) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for scene, protocol in sorted({k[:2] for k in rs}):
         seeds = sorted(s for (sc, p, st, s) in rs if (sc, p, st) == (scene, protocol, "active")
@@ -49,16 +50,16 @@ def main() -> None:
         q = [float(a["feature_mse"]) / float(rs[(scene, protocol, "random", s)][1]["feature_mse"])
              for a, s in zip(act, seeds, strict=True)]
         both = [rs[(scene, protocol, st, s)] for st in ("active", "random") for s in seeds]
-        falls = []
-        for _, r in both:
-            curve = [float(x) for x in r["test_mse_by_episode"].split()]
-            falls.append(curve[-1] / curve[0])
+        curves = [np.array(r["test_mse_by_episode"].split(), dtype=float) for _, r in both]
+        falls = [c[-1] / c[0] for c in curves]
         labels = [label_error(study, r["run_id"]) for study, r in both]
         worst_label = "-" if None in labels else f"{max(v for v in labels if v is not None):.3f}"
-        budget = f"{float(act[0]['budget_s']):g} s" if protocol == "time" else f"{float(act[0]['budget_mm']) / 1e3:g} m"
-        print(f"| {scene} | {protocol} | {budget} | {', '.join(f'{x:.3f}' for x in q)} | **{np.median(q):.3f}** | "
-              f"{min(float(a['explained_features']) for a in act):.2f} | "
-              f"{np.median([float(a['salience_auc']) for a in act]):.3f} | {max(falls):.2f} | {worst_label} |")
+        budget = (f"{float(act[0]['budget_s']):g} s" if protocol == "time"
+                  else f"{float(act[0]['budget_mm']) / 1e3:g} m")
+        print(f"| {scene} | {protocol} | {budget} | {', '.join(f'{x:.3f}' for x in q)} | "
+              f"**{np.median(q):.3f}** | {min(float(a['explained_features']) for a in act):.2f} | "
+              f"{np.median([float(a['salience_auc']) for a in act]):.3f} | {max(falls):.2f} | "
+              f"{worst_label} |")
 
 
 if __name__ == "__main__":

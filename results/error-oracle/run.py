@@ -54,9 +54,11 @@ def cell_means(values: np.ndarray, xy: np.ndarray, xs: np.ndarray, ys: np.ndarra
     return out.reshape(len(ys), len(xs))
 
 
-def error_target(floor: float | None, mask: list[np.ndarray]) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
+def error_target(floor: float | None,
+                 mask: list[np.ndarray]) -> Callable[..., tuple[np.ndarray, np.ndarray]]:
     """`Explorer.current_target` planning on the model's error above the noise floor on the test
-    pass, cell by cell; keeps the loop's feature mask in `mask` for the shares read after the run."""
+    pass, cell by cell; keeps the loop's feature mask in `mask` for the shares read after the
+    run."""
 
     def current_target(self: engine.Explorer, x_recent: np.ndarray | None,
                        c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
