@@ -23,6 +23,7 @@ def diagnose(
     test_speed: float = typer.Option(None, "--test-speed", help="With --test-axis (implied): run those rasters at this speed (mm/s) instead of the run's [loop] test_speed_mm_s."),
     converged: bool = typer.Option(False, "--converged", help="Instead, train a fresh model offline to convergence on each run's own samples (the reference ceiling's procedure) and score it beside the run's final model on its test set: what the strategy collected, apart from how well the online trainer used it (minutes per run)."),
     max_steps: int = typer.Option(20_000, "--max-steps", help="With --converged: most optimiser steps of the offline model."),
+    model: str = typer.Option(None, "--model", help="With --converged: train the offline model with these [model] fields changed, a JSON object (e.g. '{\"first_width\": 600}'): what the same samples give another model."),
     truth: Path = typer.Option(None, "--truth", help="Instead, score a rig run's labels against the virtual rig's ground truth (the CSV of `hapctl sim serve --truth`), per episode: rms, median and 95th percentile distance (mm)."),
     json_out: bool = typer.Option(False, "--json", help="Print the rows as JSON on the last line (for a study with --test-axis or --converged, with each figure and ratio seed by seed too: `<name>_by_seed`)."),
 ) -> None:
@@ -53,18 +54,21 @@ def diagnose(
                                                               "label_error_median_mm", "label_error_p95_mm")], json_out)
         return
     arm_keys = ("scene", "protocol", "arm")
+    if model is not None and not converged:
+        raise DataError("--model changes the offline model of --converged: give it with --converged")
     if converged:
         if test_axis is not None or test_speed is not None:
             raise DataError("--converged scores on the run's own test set: give it without --test-axis and --test-speed")
         if max_steps < 1:
             raise DataError(f"--max-steps must be at least 1, got {max_steps}")
+        changes = _model_changes(model)
         mse = ("feature_mse_online", "feature_mse_converged", "test_mse_online", "test_mse_converged")
         scale = {k: 1e4 for k in ("reported", *mse)}
         if not study:
-            row = converged_test(path, max_steps)
+            row = converged_test(path, max_steps, changes)
             _print([row], ("samples", "converged_steps"), [(k, k) for k in ("reported", *mse)], json_out, scale=scale)
             return
-        rows = converged_study(path, max_steps)
+        rows = converged_study(path, max_steps, model_changes=changes)
         _print(rows, arm_keys, [(k, k) for k in ("feature_mse_online", "feature_mse_converged",
                                                  "ratio_online", "ratio_converged")], json_out, scale=scale)
         return
@@ -92,6 +96,26 @@ def diagnose(
         rows = diagnose_run(path)
         keys = ("episode",)
     _print(rows, keys, COLUMNS, json_out)
+
+
+def _model_changes(text: str | None) -> dict[str, Any]:
+    """`--model`'s JSON object of [model] fields (none: {})."""
+    import json
+
+    from hapctl.errors import DataError
+    from hapctl.model.config import ModelConfig
+    from hapctl.study.diagnostics import changed_model
+
+    if text is None:
+        return {}
+    try:
+        changes = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"--model must be a JSON object of [model] fields, got {text!r} ({exc})") from None
+    if not isinstance(changes, dict):
+        raise DataError(f"--model must be a JSON object of [model] fields, got {text!r}")
+    changed_model(ModelConfig(), changes)  # names and values checked before any run is read
+    return changes
 
 
 def _print(rows: list[dict[str, Any]], keys: tuple[str, ...], columns: Sequence[tuple[str, str]], json_out: bool,

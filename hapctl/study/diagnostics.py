@@ -28,14 +28,16 @@ the online trainer used it (docs/science.md §8-§9).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hapctl.errors import DataError
+from hapctl.errors import ConfigError, DataError
 
 TOP_SHARE = 0.10
 CELL_MM = 10.0
@@ -382,19 +384,35 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
     return out
 
 
-def converged_test(path: str | Path, max_steps: int = 20_000) -> dict[str, Any]:
+def changed_model(model_config: Any, changes: Mapping[str, Any]) -> Any:
+    """`model_config` with the `changes`' fields replaced, validated as any `[model]` is (a bad
+    value is the ConfigError naming its field); an unknown field is a ConfigError too."""
+    unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(model_config)})
+    if unknown:
+        raise ConfigError(f"[model] has no field {', '.join(map(repr, unknown))}")
+    try:
+        return dataclasses.replace(model_config, **changes)
+    except TypeError as exc:  # a value of the wrong type, compared in the validation
+        raise ConfigError(f"[model] {dict(changes)!r}: {exc}") from None
+
+
+def converged_test(path: str | Path, max_steps: int = 20_000,
+                   model_changes: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """What a strategy collected, apart from how well the online trainer used it: the run's own
     usable samples (every complete episode) trained offline into a fresh model of the run's
     configuration until it converges (the reference ceiling's procedure,
     `hapctl.loop.references.train_to_convergence`), and that model and the run's final online
     model scored on the run's test set (feature cells and all of it). The online score must
-    agree with the run's own figure (`reported`)."""
+    agree with the run's own figure (`reported`). `model_changes` trains the offline model with
+    those `[model]` fields changed (a larger network, another learning rate): what the same
+    samples give another model."""
     from hapctl.loop.references import train_to_convergence
     from hapctl.loop.testset import sim_testset, stored_noise_stream
 
     run, scene, cfg, online, tare = load_sim_run(path)
     lc = cfg.loop
-    motion = bool(cfg.model.motion_condition)
+    model_config = changed_model(cfg.model, model_changes or {})
+    motion = bool(model_config.motion_condition)
     parts = [sample_conditions(ep.samples, motion) for ep in run.episodes]
     x = np.concatenate([p[0] for p in parts])
     c = np.concatenate([p[1] for p in parts])
@@ -403,7 +421,7 @@ def converged_test(path: str | Path, max_steps: int = 20_000) -> dict[str, Any]:
                      noise_seed=stored_noise_stream(run.config))
     # the ceiling's 200-window blocks, smaller for a short run so that some are held out
     block = int(min(200, max(10, len(x) // 20)))
-    model, steps = train_to_convergence(cfg.model, x, c, lc.seed, max_steps, block=block)
+    model, steps = train_to_convergence(model_config, x, c, lc.seed, max_steps, block=block)
     online_f, online_all = _scores(online, tare, ts)
     conv_f, conv_all = _scores(model, tare, ts)
     return {"reported": float(run.episodes[-1].metrics.get("test_cond_mse_features", math.nan)),
@@ -458,11 +476,11 @@ def crossed_study(out: str | Path, axis: str = "y", default_arm: str | None = No
                     "feature_mse_{reported_axes}", default_arm)
 
 
-def converged_study(out: str | Path, max_steps: int = 20_000,
-                    default_arm: str | None = None) -> list[dict[str, Any]]:
+def converged_study(out: str | Path, max_steps: int = 20_000, default_arm: str | None = None,
+                    model_changes: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
     """`converged_test` for every run of a study, per scene, protocol and arm (medians over
     seeds, the default arm's figures over the arm's: `ratio_online`, `ratio_converged`)."""
-    return _per_arm(out, lambda run: converged_test(run, max_steps),
+    return _per_arm(out, lambda run: converged_test(run, max_steps, model_changes),
                     ("feature_mse_online", "feature_mse_converged"), "feature_mse_online", default_arm)
 
 

@@ -185,12 +185,32 @@ def test_cli_prints_a_table_and_json_and_refuses_a_file(tmp_path: Path, capsys) 
     (["--converged", "--max-steps", "0"], "--max-steps must be at least 1"),
     (["--test-speed", "-5"], "--test-speed must be a positive"),
     (["--test-axis", "x"], "--test-axis must be y"),
+    (["--model", '{"first_width": 600}'], "give it with --converged"),
+    (["--converged", "--model", "first_width=600"], "--model must be a JSON object"),
+    (["--converged", "--model", "[600]"], "--model must be a JSON object"),
+    (["--converged", "--model", '{"first_wdth": 600}'], "no field 'first_wdth'"),
+    (["--converged", "--model", '{"dropout": 1.5}'], "dropout"),
 ])
 def test_cli_refuses_bad_options_with_one_message(tmp_path: Path, capsys, argv, match) -> None:
     run = make_run(tmp_path / "run")
     assert main(["diagnose", str(run), *argv]) == 2
     err = capsys.readouterr().err
     assert match in err and "Traceback" not in err
+
+
+def test_changed_model_replaces_fields_and_refuses_what_model_has_not() -> None:
+    from hapctl.errors import ConfigError
+
+    base = ModelConfig()
+    wide = dg.changed_model(base, {"first_width": 600, "learning_rate": 3e-4})
+    assert (wide.first_width, wide.learning_rate) == (600, 3e-4) and wide.widths[0] == 600
+    assert dg.changed_model(base, {}) == base and base.first_width == 300
+    with pytest.raises(ConfigError, match="no field 'wd', 'width'"):
+        dg.changed_model(base, {"wd": 1e-4, "width": 600})
+    with pytest.raises(ConfigError, match="dropout"):
+        dg.changed_model(base, {"dropout": 1.5})
+    with pytest.raises(ConfigError, match="first_width"):
+        dg.changed_model(base, {"first_width": "600"})
 
 
 def truth_run(path: Path, seq0: int) -> Path:

@@ -259,6 +259,12 @@ def test_diagnose_converged_scores_the_online_model_as_the_run_did(local_study, 
     store = load(run_dir / "store")
     assert row["samples"] == sum(int(ep.samples["usable"].sum()) for ep in store.episodes)
     assert 0 < row["converged_steps"] <= 400 and row["feature_mse_converged"] > 0
+    # --model trains the offline model only with the fields changed: the online figure is the run's
+    wide = '{"first_width": 64, "taper": 1.0}'
+    assert main(["diagnose", str(run_dir), "--converged", "--max-steps", "400", "--model", wide, "--json"]) == 0
+    other = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"][0]
+    assert other["feature_mse_online"] == row["feature_mse_online"] and other["samples"] == row["samples"]
+    assert other["feature_mse_converged"] > 0 and other["feature_mse_converged"] != row["feature_mse_converged"]
     assert main(["diagnose", str(out), "--converged", "--max-steps", "400", "--json"]) == 0
     arms = {r["arm"]: r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
     assert set(arms) == {"random", "raster"} and all(r["largest_disagreement_with_reported"] < 1e-6 for r in arms.values())
