@@ -17,11 +17,11 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hapctl demo
 
-# Lint, type checks and every test but the thorough cases marked slow (~5 min on 2 cores).
+# Lint, type checks and every test but the thorough cases marked slow (6-9 min on 2 cores: CONVENTIONS.md).
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q -m "not slow"
 
-# The thorough cases (notebooks, virtual-rig runs, studies on Ray, crash loops; ~9 min).
+# The thorough cases (notebooks, virtual-rig runs, studies on Ray, crash loops; 9-14 min).
 # CI runs them after `make test`.
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
