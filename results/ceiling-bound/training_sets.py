@@ -42,6 +42,7 @@ from hapctl.loop.tare import Tare
 from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model import conditional_mse
 from hapctl.runs import load
+from hapctl.study.diagnostics import changed_model
 from sim.scenes import load_scene
 
 SETS = ("dense", "repeat", "test", "dense+repeat", "raster")
@@ -71,7 +72,7 @@ def run_context(path: Path, model_json: str) -> tuple[Any, Any, Any, Any]:
     run = load(path)
     scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
     cfg = run_config_from_mapping(run.config)
-    return run, scene, cfg, dataclasses.replace(cfg.model, **json.loads(model_json))
+    return run, scene, cfg, changed_model(cfg.model, json.loads(model_json))
 
 
 def main() -> None:
