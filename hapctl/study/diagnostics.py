@@ -28,7 +28,6 @@ the online trainer used it (docs/science.md §8-§9).
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import math
 from collections.abc import Mapping
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from hapctl.errors import ConfigError, DataError
+from hapctl.errors import DataError
 
 TOP_SHARE = 0.10
 CELL_MM = 10.0
@@ -385,15 +384,11 @@ def crossed_test(path: str | Path, axis: str = "y", speed_mm_s: float | None = N
 
 
 def changed_model(model_config: Any, changes: Mapping[str, Any]) -> Any:
-    """`model_config` with the `changes`' fields replaced, validated as any `[model]` is (a bad
-    value is the ConfigError naming its field); an unknown field is a ConfigError too."""
-    unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(model_config)})
-    if unknown:
-        raise ConfigError(f"[model] has no field {', '.join(map(repr, unknown))}")
-    try:
-        return dataclasses.replace(model_config, **changes)
-    except TypeError as exc:  # a value of the wrong type, compared in the validation
-        raise ConfigError(f"[model] {dict(changes)!r}: {exc}") from None
+    """`model_config` with the `changes`' fields replaced, built as a `[model]` table is
+    (`hapctl.config.from_mapping`: an unknown field or a bad value is a ConfigError naming it)."""
+    from hapctl.config import from_mapping, to_mapping
+
+    return from_mapping(type(model_config), {**to_mapping(model_config), **changes}, "model")
 
 
 def converged_test(path: str | Path, max_steps: int = 20_000,

@@ -188,7 +188,7 @@ def test_cli_prints_a_table_and_json_and_refuses_a_file(tmp_path: Path, capsys) 
     (["--model", '{"first_width": 600}'], "give it with --converged"),
     (["--converged", "--model", "first_width=600"], "--model must be a JSON object"),
     (["--converged", "--model", "[600]"], "--model must be a JSON object"),
-    (["--converged", "--model", '{"first_wdth": 600}'], "no field 'first_wdth'"),
+    (["--converged", "--model", '{"first_wdth": 600}'], "unknown config field 'model.first_wdth'"),
     (["--converged", "--model", '{"dropout": 1.5}'], "dropout"),
 ])
 def test_cli_refuses_bad_options_with_one_message(tmp_path: Path, capsys, argv, match) -> None:
@@ -205,7 +205,7 @@ def test_changed_model_replaces_fields_and_refuses_what_model_has_not() -> None:
     wide = dg.changed_model(base, {"first_width": 600, "learning_rate": 3e-4})
     assert (wide.first_width, wide.learning_rate) == (600, 3e-4) and wide.widths[0] == 600
     assert dg.changed_model(base, {}) == base and base.first_width == 300
-    with pytest.raises(ConfigError, match="no field 'wd', 'width'"):
+    with pytest.raises(ConfigError, match=r"unknown config field 'model\.wd'"):
         dg.changed_model(base, {"wd": 1e-4, "width": 600})
     with pytest.raises(ConfigError, match="dropout"):
         dg.changed_model(base, {"dropout": 1.5})
