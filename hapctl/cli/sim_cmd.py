@@ -109,9 +109,19 @@ def _print_summary(summary: dict, json_out: bool) -> None:
                       fmt(m * 1e4 if m is not None else None, ".3f"),
                       fmt(f * 1e4 if f is not None else None, ".3f"), fmt(e, ".2f"), fmt(a, ".3f"),
                       fmt(lbl, ".2f"))
+    con = summary.get("consolidated")
+    if con is not None:  # the run's final model, trained on all its samples after the last episode
+        m, f = summary.get("test_mse"), summary.get("test_cond_mse_features")
+        table.add_row("cons.", "-", "-", fmt(m * 1e4 if m is not None else None, ".3f"),
+                      fmt(f * 1e4 if f is not None else None, ".3f"),
+                      fmt(summary.get("explained_features"), ".2f"),
+                      fmt(summary.get("salience_auc"), ".3f"), "-")
     Console().print(table)
     typer.echo("MSE: held-out test conditional MSE (x 1e-4), overall and on feature cells; expl f: "
-               "explained fraction on feature cells; label: training-label error (simulation)")
+               "explained fraction on feature cells; label: training-label error (simulation)"
+               + ("; cons.: the model consolidated after the last episode "
+                  f"({con.get('steps')} steps at {con.get('learning_rate')}), the run's final one"
+                  if con is not None else ""))
     ref = summary.get("references")
     if ref:
         typer.echo("reference levels (x 1e-4, overall / feature cells): test variance "

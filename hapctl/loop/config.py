@@ -94,6 +94,16 @@ class LoopConfig:
     """Most optimiser steps of the ceiling model (it stops earlier when it has converged); 0: no
     ceiling (the test variance and the noise floor only: sweeps skip the dense raster and the
     offline training, minutes per scene and seed)."""
+    consolidate_max_steps: int = 0
+    """After the last episode, train a fresh model offline on all the run's samples until
+    held-out stretches of its path stop improving, at most this many optimiser steps (the
+    reference ceiling's procedure, `hapctl.loop.references.consolidate`), and make it the run's
+    final model: the summary's figures are then the consolidated model's, the online model's
+    under `online` (docs/science.md §30). Compute after the exploration, not sensor time. 0:
+    none, the online model is the result (the paper)."""
+    consolidate_learning_rate: float = 3e-4
+    """Learning rate of the consolidation (the rate at which the default model fits a scene
+    closest; docs/science.md §29)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -124,3 +134,7 @@ class LoopConfig:
         check(self.ceiling_lane_mm > 0, "loop.ceiling_lane_mm", "must be positive")
         check(self.ceiling_max_steps >= 0, "loop.ceiling_max_steps",
               "must be 0 (no ceiling) or more")
+        check(self.consolidate_max_steps >= 0, "loop.consolidate_max_steps",
+              "must be 0 (no consolidation) or more")
+        check(0 < self.consolidate_learning_rate <= 0.1, "loop.consolidate_learning_rate",
+              "must be in (0, 0.1]")

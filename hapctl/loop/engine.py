@@ -21,7 +21,7 @@ import io
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -228,10 +228,12 @@ class Explorer:
         return baseline_plan(self.cfg.strategy, path, self.parts.limits, (x, y), self.rng,
                              self.dt_plan)
 
-    def current_target(self, x_recent: np.ndarray | None, c_recent: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    def current_target(self, x_recent: np.ndarray | None, c_recent: np.ndarray | None,
+                       model: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """(target, entropy) on the entropy grid: the target from the model's entropy map for
         `active`, from its epistemic map for `epistemic`, from the two for `information`,
-        uniform else; the entropy map always (the salience of what the model has learned)."""
+        uniform else; the entropy map always (the salience of what the model has learned).
+        `model`: another model than the one the trainer serves (the consolidated one)."""
         from hapctl.model import (
             entropy_map,
             epistemic_map,
@@ -242,7 +244,7 @@ class Explorer:
             uniform_target,
         )
 
-        model = self.parts.trainer.served_model
+        model = self.parts.trainer.served_model if model is None else model
         latents = latents_from_data(model, x_recent, c_recent, self.cfg.latents, self.rng)
         ent = entropy_map(model, self.xs, self.ys, latents, tick=self.plant.service)
         floor, power = self.cfg.exploration_floor, self.cfg.target_power
@@ -261,12 +263,13 @@ class Explorer:
         return uniform_target(ent.shape), ent
 
     # -- evaluation -----------------------------------------------------------------------
-    def evaluate(self, entropy: np.ndarray) -> dict[str, float]:
+    def evaluate(self, entropy: np.ndarray, model: Any = None) -> dict[str, float]:
+        """The metrics of `model` (default the served one) and of its entropy map."""
         from hapctl.model import conditional_mse, reconstruction_mse
 
         out: dict[str, float] = {}
         ts = self.parts.testset
-        model = self.parts.trainer.served_model
+        model = self.parts.trainer.served_model if model is None else model
         if ts is not None and len(ts):
             x = ts.x(self.tare.normalise)
             c = ts.conditions(self.motion)
@@ -513,6 +516,40 @@ class Explorer:
             k += 1
         return results
 
+    # -- after the last episode ------------------------------------------------------------
+    def consolidate(self) -> dict[str, Any] | None:
+        """The consolidation after the last episode (`[loop] consolidate_max_steps`; None when
+        it is off or there are too few samples to hold any out): every sample the run trained on,
+        trained offline into a fresh model at `consolidate_learning_rate` until held-out
+        stretches of the path stop improving (`hapctl.loop.references.consolidate`), evaluated
+        like an episode's model and saved in the store (`consolidated/`). Returns its metrics."""
+        from hapctl.loop.references import consolidate
+        from hapctl.model.train import model_checkpoint
+
+        cfg, trainer = self.cfg, self.parts.trainer
+        if cfg.consolidate_max_steps <= 0:
+            return None
+        x, c = trainer.data()
+        if len(x) < 100:
+            self.store.log(f"no consolidation: {len(x)} samples are too few to hold any out")
+            return None
+        self.progress.update(phase="consolidating")
+        wall = time.perf_counter()
+        lr = cfg.consolidate_learning_rate
+        mc = replace(trainer.config, learning_rate=lr,
+                     learning_rate_min=min(trainer.config.learning_rate_min, lr))
+        model, steps = consolidate(mc, x, c, cfg.seed, cfg.consolidate_max_steps)
+        _, entropy = self.current_target(*self._recent_training([]), model=model)
+        metrics = {"steps": steps, "max_steps": cfg.consolidate_max_steps, "learning_rate": lr,
+                   "n_samples": len(x), **self.evaluate(entropy, model),
+                   "wall_s": time.perf_counter() - wall}
+        self.store.save_consolidated(checkpoint=model_checkpoint(model), entropy=entropy,
+                                     metrics=metrics, grid_extent_mm=self.workspace_mm)
+        self.progress.episode_done(
+            f"consolidated: {steps} steps at {lr:g} on {len(x)} samples, test cond MSE "
+            f"{metrics.get('test_cond_mse', math.nan):.4g}, AUC {metrics.get('salience_auc', math.nan):.3f}")
+        return metrics
+
     def left_mm(self) -> float:
         """Path left in the budget (mm)."""
         return self.cfg.budget_mm - self.spent_mm
@@ -524,8 +561,6 @@ class Explorer:
     def _refit_tactile_clock(self, frames: list[Any], span_s: float = 60.0) -> None:
         """Fit the BioTac clock to the frames of the last `span_s` (a few seconds at rest say
         little about drift; the fit sharpens as the run goes on)."""
-        from dataclasses import replace
-
         from hapctl.align import estimate_clocks
 
         n = int(span_s * TACTILE_HZ)
@@ -614,25 +649,36 @@ def _checkpoint_bytes(trainer: Any) -> bytes:
     return buf.getvalue()
 
 
-def summary_of(metrics: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
-    """The run summary (`--json`) from the metrics of every episode, in order."""
+FINAL_FIGURES = ("test_cond_mse", "test_recon_mse", "test_cond_mse_features", "explained",
+                 "explained_features", "salience_auc")  # of the run's final model
+
+
+def summary_of(metrics: list[dict[str, Any]], wall_s: float,
+               consolidated: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The run summary (`--json`) from the metrics of every episode, in order. The headline
+    figures (`test_mse`, `test_cond_mse_features`, `explained`, ..., `salience_auc`) are the
+    final model's: the last episode's, or with `consolidated` (the metrics of
+    `Explorer.consolidate`) the consolidated model's, the last episode's then under `online`
+    and the consolidation's own under `consolidated`. The by-episode lists are the online
+    model's."""
     if not metrics:
         return {"episodes": 0, "wall_s": wall_s}
     last = metrics[-1]
-    return {
+    final = last if consolidated is None else consolidated
+    out = {
         "episodes": len(metrics),
-        "test_mse": last.get("test_cond_mse"),
-        "test_recon_mse": last.get("test_recon_mse"),
-        "test_cond_mse_features": last.get("test_cond_mse_features"),
+        "test_mse": final.get("test_cond_mse"),
+        "test_recon_mse": final.get("test_recon_mse"),
+        "test_cond_mse_features": final.get("test_cond_mse_features"),
         "test_mse_by_episode": [m.get("test_cond_mse") for m in metrics],
         "path_mm_by_episode": [m["cum_path_mm"] for m in metrics],
         "feature_mse_by_episode": [m.get("test_cond_mse_features") for m in metrics],
-        "explained": last.get("explained"),
-        "explained_features": last.get("explained_features"),
+        "explained": final.get("explained"),
+        "explained_features": final.get("explained_features"),
         "explained_features_by_episode": [m.get("explained_features") for m in metrics],
         "label_error_rms_mm": [m.get("label_error_rms_mm") for m in metrics],
         "time_s_by_episode": list(np.cumsum([m["duration_s"] for m in metrics]).tolist()),
-        "salience_auc": last.get("salience_auc"),
+        "salience_auc": final.get("salience_auc"),
         "salience_auc_by_episode": [m.get("salience_auc") for m in metrics],
         "duty_cycle": last["duty_cycle"],
         "path_mm": last["cum_path_mm"],
@@ -641,6 +687,10 @@ def summary_of(metrics: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
         "mean_speed_mm_s": float(np.mean([m["mean_speed_mm_s"] for m in metrics])),
         "wall_s": wall_s,
     }
+    if consolidated is not None:
+        out["online"] = {k: last.get(k) for k in FINAL_FIGURES}
+        out["consolidated"] = {k: v for k, v in consolidated.items() if k not in FINAL_FIGURES}
+    return out
 
 
 __all__ = ["Components", "EpisodeResult", "Explorer", "Streams", "asdict", "summary_of"]

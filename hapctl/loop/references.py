@@ -141,6 +141,16 @@ def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: 
     return (best_state if best_state is not None else trainer.model_copy()), best_steps
 
 
+def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_steps: int
+                ) -> tuple[Any, int]:
+    """A run's own samples (x, c, windows in time order) trained into a fresh model until it
+    converges: `train_to_convergence` with the ceiling's 200-window held-out blocks, smaller
+    for a short run so that some are held out. The loop's consolidation after its last episode
+    (`[loop] consolidate_max_steps`) and `hapctl diagnose --converged` train by this one rule."""
+    block = int(min(200, max(10, len(x) // 20)))
+    return train_to_convergence(model_config, x, c, seed, max_steps, block=block)
+
+
 def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet | None, normalise: Any,
                    model_config: Any, seed: int, max_steps: int) -> ReferenceLevels:
     """The levels from the test set, its repeat and the dense training raster (raw counts);

@@ -605,9 +605,11 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
                   f"{plant.poses.tag_id}), workspace {list(workspace)} mm, from episode {start}")
         with progress:
             results = explorer.run(start_episode=start)
-        g.wait(30.0)  # the end of the last path
+            g.wait(30.0)  # the end of the last path; the machine rests while the model consolidates
+            consolidated = explorer.consolidate()
         run = store.run()
-        summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0)
+        summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0,
+                             consolidated)
         summary.update({"strategy": lc.strategy, "scene": rig_cfg.scene, "seed": lc.seed,
                         "budget_mm": lc.budget_mm, "run_dir": str(out),
                         "episodes_this_session": len(results), "plant": "rig",

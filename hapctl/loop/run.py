@@ -271,10 +271,11 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
         start = 0
         if last >= 0:
             start = _restore(explorer, store.run(), last)
-            if explorer.spent_mm >= lc.budget_mm - 1e-6:
-                summary = store.run().summary or {}
-                return dict(summary)
+            done = explorer.spent_mm >= lc.budget_mm - 1e-6 or explorer.left_s() <= 1e-6
+            if done and store.run().summary is not None:
+                return dict(store.run().summary or {})
         else:
+            done = False
             explorer.calibrate()
         if lc.reference_levels:
             from hapctl.loop.references import cached_reference_levels
@@ -283,9 +284,12 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
             parts.references = cached_reference_levels(scene, cfg.sim, lc.seed, lc, cfg.model,
                                                        explorer.tare, testset)
         with progress:
-            results = explorer.run(start_episode=start)
+            # a run killed after its last episode (while consolidating) only consolidates
+            results = [] if done else explorer.run(start_episode=start)
+            consolidated = explorer.consolidate()
         run = store.run()
-        summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0)
+        summary = summary_of([dict(e.metrics) for e in run.episodes], time.perf_counter() - wall0,
+                             consolidated)
         summary.update({"strategy": lc.strategy, "scene": scene.name, "seed": lc.seed,
                         "budget_mm": lc.budget_mm, "run_dir": str(Path(out_dir)),
                         "episodes_this_session": len(results),

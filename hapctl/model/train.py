@@ -29,6 +29,7 @@ architecture raises CheckpointError naming the mismatched fields.
 from __future__ import annotations
 
 import copy
+import io
 import math
 import os
 import threading
@@ -129,6 +130,15 @@ def model_from_state(state: dict[str, Any], where: str, config: ModelConfig | No
     _load_weights(model, state["model"], where)
     model.eval()
     return model
+
+
+def model_checkpoint(model: CVAE) -> bytes:
+    """The weights of `model` as checkpoint bytes (`torch.save`) that `model_from_state` reads,
+    as it reads an episode's `model.pt`; weights only, no optimiser state to train on from."""
+    buf = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, "config": to_mapping(model.config),
+                "model": copy.deepcopy(model.state_dict())}, buf)
+    return buf.getvalue()
 
 
 def replay_weights(c: np.ndarray, cell_mm: float, power: float = -1.0) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 
 from hapctl.errors import DataError
 from hapctl.runs.raw import RawFileInfo, read_raw
-from hapctl.runs.store import META_TABLE, episode_name, raw_name
+from hapctl.runs.store import CONSOLIDATED, META_TABLE, episode_name, raw_name
 
 
 def _read_json(path: Path) -> Any:
@@ -143,6 +143,9 @@ class Run:
     summary: dict[str, Any] | None
     problems: list[str] = field(default_factory=list)
     partial_raw: list[Path] = field(default_factory=list)
+    consolidated: Episode | None = None
+    """The model consolidated after the last episode (`consolidated/`: model.pt, entropy.npy,
+    metrics.json, read like an episode's; `index` is the episode it follows), or None."""
 
     @property
     def complete(self) -> bool:
@@ -237,6 +240,20 @@ def load(path: str | Path) -> Run:
     if (root / "summary.json").exists() and not isinstance(summary, dict):
         problems.append("summary.json is unreadable (ignored)")
         summary = None
+    consolidated = None
+    cdir = root / CONSOLIDATED
+    if cdir.is_dir():
+        done = _read_json(cdir / "DONE")
+        after = done.get("after_episode") if isinstance(done, dict) else None
+        if after is None:
+            problems.append(f"{CONSOLIDATED}/ has no readable DONE (ignored)")
+        elif after != len(episodes) - 1:
+            problems.append(f"{CONSOLIDATED}/ follows episode {after}, not the last, "
+                            f"{len(episodes) - 1} (ignored)")
+        else:
+            consolidated = Episode(index=int(after), path=cdir,
+                                   metrics=_read_json(cdir / "metrics.json") or {},
+                                   manifest=done, raw_path=None)
     return Run(
         path=root,
         meta=meta,
@@ -247,4 +264,5 @@ def load(path: str | Path) -> Run:
         summary=summary,
         problems=problems,
         partial_raw=partial,
+        consolidated=consolidated,
     )

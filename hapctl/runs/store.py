@@ -39,6 +39,7 @@ FORMAT_VERSION = 1
 META_TABLE = "hapctl_run"
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 EPISODE_DIGITS = 3
+CONSOLIDATED = "consolidated"  # the model trained on the whole run after its last episode
 
 
 @dataclass(frozen=True)
@@ -548,6 +549,53 @@ class RunStore:
             raise StoreWriteError(exc.errno, f"saving episode {k} in {self.path}: {exc.strerror or exc}") from exc
         self._last = k
         self.log(f"episode {k} saved ({sum(len(b) for b in files.values()) / 1e6:.2f} MB)")
+        return final
+
+    def save_consolidated(
+        self,
+        *,
+        checkpoint: bytes,
+        entropy: np.ndarray | None,
+        metrics: Mapping[str, Any],
+        grid_extent_mm: tuple[float, float, float, float] | None = None,
+    ) -> Path:
+        """Save the model consolidated after the last episode (`[loop] consolidate_max_steps`)
+        in `consolidated/`, the files of an episode without its plan and samples: model.pt
+        (weights only), entropy.npy, metrics.json, DONE last (written in a hidden temporary
+        directory, then renamed: a kill leaves it whole or absent). Replaces an earlier one.
+        Returns the directory."""
+        self._open()
+        if self._last < 0:
+            raise DataError("consolidated: there is no complete episode to consolidate")
+        if not isinstance(checkpoint, bytes | bytearray | memoryview):
+            raise DataError(f"checkpoint: expected bytes, got {type(checkpoint).__name__}")
+        if not isinstance(metrics, Mapping):
+            raise DataError(f"metrics: expected a dict, got {type(metrics).__name__}")
+        files: dict[str, bytes] = {"model.pt": bytes(checkpoint)}
+        if entropy is not None:
+            files["entropy.npy"] = _npy_bytes(_finite_array(entropy, "entropy", 2))
+        files["metrics.json"] = _json_bytes(plain(dict(metrics), "metrics"), "metrics")
+        done: dict[str, Any] = {"after_episode": self._last, "saved_utc": _now_utc(),
+                                "files": {n: len(b) for n, b in files.items()}}
+        if grid_extent_mm is not None:
+            done["grid_extent_mm"] = [float(v) for v in grid_extent_mm]
+        final = self.path / CONSOLIDATED
+        tmp = self.path / f".tmp-{CONSOLIDATED}-{os.getpid()}"
+        try:
+            shutil.rmtree(tmp, ignore_errors=True)
+            tmp.mkdir()
+            for name, data in files.items():
+                _fs.write_synced(tmp / name, data)
+            _fs.write_synced(tmp / "DONE", _json_bytes(done, "DONE"))
+            _fs.fsync_dir(tmp)
+            if final.exists():
+                shutil.rmtree(final)
+            os.rename(tmp, final)
+            _fs.fsync_dir(self.path)
+        except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise StoreWriteError(exc.errno, f"saving the consolidated model in {self.path}: {exc.strerror or exc}") from exc
+        self.log(f"consolidated model saved after episode {self._last}")
         return final
 
     def log(self, msg: str) -> None:

@@ -395,13 +395,13 @@ def converged_test(path: str | Path, max_steps: int = 20_000,
                    model_changes: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """What a strategy collected, apart from how well the online trainer used it: the run's own
     usable samples (every complete episode) trained offline into a fresh model of the run's
-    configuration until it converges (the reference ceiling's procedure,
-    `hapctl.loop.references.train_to_convergence`), and that model and the run's final online
-    model scored on the run's test set (feature cells and all of it). The online score must
-    agree with the run's own figure (`reported`). `model_changes` trains the offline model with
-    those `[model]` fields changed (a larger network, another learning rate): what the same
-    samples give another model."""
-    from hapctl.loop.references import train_to_convergence
+    configuration until it converges (the reference ceiling's procedure, by the rule of the
+    loop's own consolidation, `hapctl.loop.references.consolidate`), and that model and the
+    run's final online model scored on the run's test set (feature cells and all of it). The
+    online score must agree with the run's own figure (`reported`). `model_changes` trains the
+    offline model with those `[model]` fields changed (a larger network, another learning
+    rate): what the same samples give another model."""
+    from hapctl.loop.references import consolidate
     from hapctl.loop.testset import sim_testset, stored_noise_stream
 
     run, scene, cfg, online, tare = load_sim_run(path)
@@ -414,9 +414,7 @@ def converged_test(path: str | Path, max_steps: int = 20_000,
     axes = str(run.config.get("loop", {}).get("test_axes", "x"))
     ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm, axes,
                      noise_seed=stored_noise_stream(run.config))
-    # the ceiling's 200-window blocks, smaller for a short run so that some are held out
-    block = int(min(200, max(10, len(x) // 20)))
-    model, steps = train_to_convergence(model_config, x, c, lc.seed, max_steps, block=block)
+    model, steps = consolidate(model_config, x, c, lc.seed, max_steps)
     online_f, online_all = _scores(online, tare, ts)
     conv_f, conv_all = _scores(model, tare, ts)
     return {"reported": float(run.episodes[-1].metrics.get("test_cond_mse_features", math.nan)),

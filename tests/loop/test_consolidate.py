@@ -1,0 +1,136 @@
+"""The consolidation after the last episode (`[loop] consolidate_max_steps`): what it trains on,
+what it reports and stores, and that `hapctl diagnose --converged` trains the same model from
+the stored samples."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hapctl.cli import main
+from hapctl.loop.run import load_run_config, run_sim
+from hapctl.runs import load
+
+STEPS = 1500
+
+
+@pytest.fixture(scope="module")
+def consolidated_run(loop_cache, tmp_path_factory):
+    """A short random walk on the leaf, consolidated (seed 1, 900 mm); tests that change the
+    run work on a copy of it."""
+    from tests.loop.conftest import SMALL_TOML
+
+    tmp = tmp_path_factory.mktemp("consolidated")
+    path = tmp / "run.toml"
+    path.write_text(SMALL_TOML.format(strategy="random", budget=900.0, seed=1).replace(
+        "[loop]\n", f"[loop]\nconsolidate_max_steps = {STEPS}\n"))
+    cfg = load_run_config(path)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("HAPCTL_CACHE", str(loop_cache))
+        summary = run_sim("leaf", cfg, tmp / "run", quiet=True)
+    return cfg, tmp / "run", summary
+
+
+def _copy(run: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "copy"
+    shutil.copytree(run, out, ignore=shutil.ignore_patterns(".lock"))
+    return out
+
+
+def test_the_summary_reports_the_consolidated_model_and_the_online_one(consolidated_run) -> None:
+    from hapctl.loop.tare import Tare
+    from hapctl.loop.testset import sim_testset
+    from hapctl.model import conditional_mse
+    from hapctl.study.diagnostics import model_from_checkpoint
+    from sim.scenes import load_scene
+
+    cfg, out, summary = consolidated_run
+    run = load(out)
+    con = run.consolidated
+    assert con is not None and not run.problems
+    m, last = con.metrics, run.episodes[-1].metrics
+    # every usable sample of every episode, trained at the consolidation's own rate
+    usable = sum(int(np.count_nonzero(ep.samples["usable"])) for ep in run.episodes)
+    assert m["n_samples"] == usable == last["n_samples"]
+    assert m["learning_rate"] == 3e-4 and 0 < m["steps"] <= STEPS
+    # the headline figures are the consolidated model's; the online model's stay beside them
+    for key, name in (("test_mse", "test_cond_mse"), ("test_cond_mse_features",) * 2,
+                      ("salience_auc",) * 2):
+        assert summary[key] == m[name], key
+        assert summary["online"][name] == last[name], key
+    assert summary["feature_mse_by_episode"][-1] == last["test_cond_mse_features"]
+    assert summary["consolidated"]["steps"] == m["steps"]
+    assert m["test_cond_mse"] != pytest.approx(last["test_cond_mse"], rel=1e-3)
+    # the stored checkpoint is the model that was scored, and its map is stored beside it
+    model = model_from_checkpoint(con.checkpoint or b"", "consolidated")
+    lc = cfg.loop
+    ts = sim_testset(load_scene("leaf"), cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s,
+                     lc.feature_radius_mm, lc.test_axes)
+    x = ts.x(Tare.from_mapping(run.episodes[-1].alignment["tare"]).normalise)
+    c = ts.conditions(cfg.model.motion_condition)
+    assert float(conditional_mse(model, x, c)) == pytest.approx(m["test_cond_mse"], rel=1e-6)
+    assert con.entropy is not None and con.entropy.shape == run.episodes[-1].entropy.shape
+
+
+def test_diagnose_converged_trains_the_same_model_from_the_stored_samples(consolidated_run) -> None:
+    """Two routes to one model: the loop's, from the trainer's samples as they came in, and
+    `converged_test`'s, from the samples the store kept; a sample lost, added or reordered on
+    either route changes the figure."""
+    from hapctl.study.diagnostics import converged_test
+
+    _, out, _ = consolidated_run
+    m = load(out).consolidated.metrics
+    d = converged_test(out, max_steps=STEPS, model_changes={"learning_rate": 3e-4})
+    assert d["samples"] == m["n_samples"] and d["converged_steps"] == m["steps"]
+    assert d["feature_mse_converged"] == pytest.approx(m["test_cond_mse_features"], rel=1e-6)
+    assert d["test_mse_converged"] == pytest.approx(m["test_cond_mse"], rel=1e-6)
+
+
+def test_a_run_killed_while_consolidating_consolidates_on_resume(consolidated_run, tmp_path,
+                                                                  monkeypatch, loop_cache) -> None:
+    cfg, run, summary = consolidated_run
+    out = _copy(run, tmp_path)
+    monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
+    first = load(out).consolidated.metrics
+    shutil.rmtree(out / "consolidated")
+    (out / "summary.json").unlink()
+    again = run_sim("leaf", cfg, out, resume=True, quiet=True)
+    assert again["episodes_this_session"] == 0
+    assert again["test_cond_mse_features"] == summary["test_cond_mse_features"]
+    assert load(out).consolidated.metrics["steps"] == first["steps"]
+
+
+def test_a_consolidation_that_does_not_follow_the_last_episode_is_ignored(consolidated_run,
+                                                                          tmp_path) -> None:
+    out = _copy(consolidated_run[1], tmp_path)
+    done = out / "consolidated" / "DONE"
+    manifest = json.loads(done.read_text())
+    done.write_text(json.dumps({**manifest, "after_episode": manifest["after_episode"] - 1}))
+    run = load(out)
+    assert run.consolidated is None
+    assert any("consolidated/ follows episode" in p for p in run.problems), run.problems
+
+
+@pytest.mark.parametrize("line, needle", [("consolidate_max_steps = -1", "loop.consolidate_max_steps"),
+                                          ("consolidate_learning_rate = 0", "loop.consolidate_learning_rate")])
+def test_a_bad_consolidation_setting_is_named(line, needle, tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f"[loop]\n{line}\n")
+    code = main(["sim", "run", "--out", str(tmp_path / "r"), "--config", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and needle in err[0], err
+
+
+def test_the_table_shows_the_consolidated_model_as_the_last_row(consolidated_run, capsys) -> None:
+    from hapctl.cli.sim_cmd import _print_summary
+
+    _, _, summary = consolidated_run
+    _print_summary(summary, False)
+    rows = [r for r in capsys.readouterr().out.splitlines() if "cons." in r]
+    assert len(rows) == 2, rows  # the table's row and the legend
+    assert f"{summary['test_cond_mse_features'] * 1e4:.3f}" in rows[0]
+    assert f"{summary['consolidated']['steps']} steps" in rows[1]
