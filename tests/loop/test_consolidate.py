@@ -134,3 +134,24 @@ def test_the_table_shows_the_consolidated_model_as_the_last_row(consolidated_run
     assert len(rows) == 2, rows  # the table's row and the legend
     assert f"{summary['test_cond_mse_features'] * 1e4:.3f}" in rows[0]
     assert f"{summary['consolidated']['steps']} steps" in rows[1]
+
+
+def test_the_report_of_a_consolidated_run_draws_it(consolidated_run, tmp_path, monkeypatch) -> None:
+    """The learning curve marks the consolidated model's figures at the run's end."""
+    import matplotlib.axes
+
+    from hapctl.report import make_report
+
+    out = _copy(consolidated_run[1], tmp_path)
+    marked: list[float] = []
+    plot = matplotlib.axes.Axes.plot
+
+    def spy(self, *args, **kwargs):
+        if str(kwargs.get("label") or "").startswith("consolidated"):
+            marked.append(float(args[1][0]))
+        return plot(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    assert make_report(out).is_file()
+    m = load(out).consolidated.metrics
+    assert marked[:3] == [m["test_cond_mse"], m["test_cond_mse_features"], m["salience_auc"]]

@@ -108,6 +108,8 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated, truth_log) -> None:
     from hapctl.study.diagnostics import truth_labels
 
     cfg = write_rig_toml(calibrated / "rig.toml", serve, budget_mm=650.0)
+    # and the consolidation after the last episode, while the machine rests
+    cfg.write_text(cfg.read_text().replace("[loop]\n", "[loop]\nconsolidate_max_steps = 1000\n"))
     run_dir = calibrated / "run"
     t0 = time.monotonic()
     out = rig_run("--config", str(cfg), "--out", str(run_dir), "--json", "--no-report")
@@ -127,6 +129,9 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated, truth_log) -> None:
 
     run = load(run_dir)
     assert run.complete and len(run.episodes) == 2 and not run.problems
+    assert run.consolidated is not None and run.consolidated.entropy is not None
+    assert 0 < s["consolidated"]["steps"] <= 1000
+    assert s["consolidated"]["n_samples"] == s["samples"]
     assert run.scene_meta["plant"] == "rig" and run.scene_meta["workspace_mm"] == pytest.approx(list(DRIVER_WORKSPACE))
     assert run.config["rig"]["gantry_port"] == serve["gantry"]
     assert run.config["planner"]["end_at_rest"] is True
