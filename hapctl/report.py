@@ -242,9 +242,9 @@ def figure_mse(run: Run, dest: Path) -> Path:
     con = run.consolidated.metrics if run.consolidated is not None else {}
     for key, label, color in (("test_cond_mse", "consolidated", "tab:orange"),
                               ("test_cond_mse_features", "consolidated, feature cells", "tab:green")):
-        v = con.get(key)  # the model trained on the whole run after its last episode
-        if isinstance(v, int | float) and np.isfinite(v) and len(x):
-            ax.plot([x[-1]], [v], "*", ms=9, color=color, label=label)
+        final = con.get(key)  # the model trained on the whole run after its last episode
+        if isinstance(final, int | float) and np.isfinite(final) and len(x):
+            ax.plot([x[-1]], [final], "*", ms=9, color=color, label=label)
     refs = (run.summary or {}).get("references") or {}
     for key, label, style in (("test_var", "test variance", "-."), ("ceiling_mse", "ceiling", "--"),
                               ("noise_floor", "noise floor", ":")):
@@ -265,9 +265,9 @@ def figure_mse(run: Run, dest: Path) -> Path:
     if _has(auc):
         ok = np.isfinite(auc)
         ax.plot(x[ok], auc[ok], "o-", ms=3, color="tab:red")
-        v = con.get("salience_auc")
-        if isinstance(v, int | float) and np.isfinite(v):
-            ax.plot([x[-1]], [v], "*", ms=9, color="tab:orange", label="consolidated")
+        final_auc = con.get("salience_auc")
+        if isinstance(final_auc, int | float) and np.isfinite(final_auc):
+            ax.plot([x[-1]], [final_auc], "*", ms=9, color="tab:orange", label="consolidated")
         ax.axhline(0.5, color="0.5", ls=":", lw=1, label="chance")
         ax.set_ylim(0, 1)
         ax.set_xlabel(xlabel)
