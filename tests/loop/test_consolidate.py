@@ -35,6 +35,13 @@ def consolidated_run(loop_cache, tmp_path_factory):
     return cfg, tmp / "run", summary
 
 
+def _consolidated(out: Path) -> dict:
+    """The metrics of the run's consolidated model (the run must have one)."""
+    con = load(out).consolidated
+    assert con is not None, out
+    return con.metrics
+
+
 def _copy(run: Path, tmp_path: Path) -> Path:
     out = tmp_path / "copy"
     shutil.copytree(run, out, ignore=shutil.ignore_patterns(".lock"))
@@ -73,7 +80,8 @@ def test_the_summary_reports_the_consolidated_model_and_the_online_one(consolida
     x = ts.x(Tare.from_mapping(run.episodes[-1].alignment["tare"]).normalise)
     c = ts.conditions(cfg.model.motion_condition)
     assert float(conditional_mse(model, x, c)) == pytest.approx(m["test_cond_mse"], rel=1e-6)
-    assert con.entropy is not None and con.entropy.shape == run.episodes[-1].entropy.shape
+    last_map = run.episodes[-1].entropy
+    assert con.entropy is not None and last_map is not None and con.entropy.shape == last_map.shape
 
 
 def test_diagnose_converged_trains_the_same_model_from_the_stored_samples(consolidated_run) -> None:
@@ -83,7 +91,7 @@ def test_diagnose_converged_trains_the_same_model_from_the_stored_samples(consol
     from hapctl.study.diagnostics import converged_test
 
     _, out, _ = consolidated_run
-    m = load(out).consolidated.metrics
+    m = _consolidated(out)
     d = converged_test(out, max_steps=STEPS, model_changes={"learning_rate": 3e-4})
     assert d["samples"] == m["n_samples"] and d["converged_steps"] == m["steps"]
     assert d["feature_mse_converged"] == pytest.approx(m["test_cond_mse_features"], rel=1e-6)
@@ -95,13 +103,13 @@ def test_a_run_killed_while_consolidating_consolidates_on_resume(consolidated_ru
     cfg, run, summary = consolidated_run
     out = _copy(run, tmp_path)
     monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
-    first = load(out).consolidated.metrics
+    first = _consolidated(out)
     shutil.rmtree(out / "consolidated")
     (out / "summary.json").unlink()
     again = run_sim("leaf", cfg, out, resume=True, quiet=True)
     assert again["episodes_this_session"] == 0
     assert again["test_cond_mse_features"] == summary["test_cond_mse_features"]
-    assert load(out).consolidated.metrics["steps"] == first["steps"]
+    assert _consolidated(out)["steps"] == first["steps"]
 
 
 def test_a_consolidation_that_does_not_follow_the_last_episode_is_ignored(consolidated_run,
@@ -153,5 +161,5 @@ def test_the_report_of_a_consolidated_run_draws_it(consolidated_run, tmp_path, m
 
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
     assert make_report(out).is_file()
-    m = load(out).consolidated.metrics
+    m = _consolidated(out)
     assert marked[:3] == [m["test_cond_mse"], m["test_cond_mse_features"], m["salience_auc"]]
