@@ -21,7 +21,7 @@ import io
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -523,7 +523,7 @@ class Explorer:
         trained offline into a fresh model at `consolidate_learning_rate` until held-out
         stretches of the path stop improving (`hapctl.loop.references.consolidate`), evaluated
         like an episode's model and saved in the store (`consolidated/`). Returns its metrics."""
-        from hapctl.loop.references import consolidate
+        from hapctl.loop.references import consolidate, consolidation_config
         from hapctl.model.train import model_checkpoint
 
         cfg, trainer = self.cfg, self.parts.trainer
@@ -536,9 +536,8 @@ class Explorer:
         self.progress.update(phase="consolidating")
         wall = time.perf_counter()
         lr = cfg.consolidate_learning_rate
-        mc = replace(trainer.config, learning_rate=lr,
-                     learning_rate_min=min(trainer.config.learning_rate_min, lr))
-        model, steps = consolidate(mc, x, c, cfg.seed, cfg.consolidate_max_steps)
+        model, steps = consolidate(consolidation_config(trainer.config, lr), x, c, cfg.seed,
+                                   cfg.consolidate_max_steps)
         _, entropy = self.current_target(*self._recent_training([]), model=model)
         metrics = {"steps": steps, "max_steps": cfg.consolidate_max_steps, "learning_rate": lr,
                    "n_samples": len(x), **self.evaluate(entropy, model),
@@ -561,6 +560,8 @@ class Explorer:
     def _refit_tactile_clock(self, frames: list[Any], span_s: float = 60.0) -> None:
         """Fit the BioTac clock to the frames of the last `span_s` (a few seconds at rest say
         little about drift; the fit sharpens as the run goes on)."""
+        from dataclasses import replace
+
         from hapctl.align import estimate_clocks
 
         n = int(span_s * TACTILE_HZ)

@@ -141,14 +141,27 @@ def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: 
     return (best_state if best_state is not None else trainer.model_copy()), best_steps
 
 
+def consolidation_block(n: int) -> int:
+    """The held-out blocks' length for `n` windows of a run: the ceiling's 200, smaller for a
+    short run so that some are held out."""
+    return int(min(200, max(10, n // 20)))
+
+
+def consolidation_config(model_config: Any, learning_rate: float) -> Any:
+    """`model_config` at the consolidation's `learning_rate` (its floor no higher)."""
+    from dataclasses import replace
+
+    return replace(model_config, learning_rate=learning_rate,
+                   learning_rate_min=min(model_config.learning_rate_min, learning_rate))
+
+
 def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_steps: int
                 ) -> tuple[Any, int]:
     """A run's own samples (x, c, windows in time order) trained into a fresh model until it
-    converges: `train_to_convergence` with the ceiling's 200-window held-out blocks, smaller
-    for a short run so that some are held out. The loop's consolidation after its last episode
-    (`[loop] consolidate_max_steps`) and `hapctl diagnose --converged` train by this one rule."""
-    block = int(min(200, max(10, len(x) // 20)))
-    return train_to_convergence(model_config, x, c, seed, max_steps, block=block)
+    converges: `train_to_convergence` with held-out blocks of `consolidation_block` windows.
+    The loop's consolidation after its last episode (`[loop] consolidate_max_steps`) and
+    `hapctl diagnose --converged` train by this one rule."""
+    return train_to_convergence(model_config, x, c, seed, max_steps, block=consolidation_block(len(x)))
 
 
 def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet | None, normalise: Any,

@@ -272,8 +272,9 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
         if last >= 0:
             start = _restore(explorer, store.run(), last)
             done = explorer.spent_mm >= lc.budget_mm - 1e-6 or explorer.left_s() <= 1e-6
-            if done and store.run().summary is not None:
-                return dict(store.run().summary or {})
+            finished = store.run().summary if done else None
+            if finished is not None:
+                return dict(finished)
         else:
             done = False
             explorer.calibrate()

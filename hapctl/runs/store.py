@@ -227,6 +227,29 @@ class _Lock:
             self._fd = -1
 
 
+def _check_extent(grid_extent_mm: Any) -> list[float]:
+    """The (x0, y0, x1, y1) a saved grid covers, as floats; DataError when it is not one."""
+    ext = [float(v) for v in grid_extent_mm]
+    if len(ext) != 4 or not all(math.isfinite(v) for v in ext) or ext[2] <= ext[0] or ext[3] <= ext[1]:
+        raise DataError(f"grid_extent_mm: expected (x0, y0, x1, y1) with x1 > x0, y1 > y0, got {grid_extent_mm!r}")
+    return ext
+
+
+def _publish_dir(tmp: Path, final: Path, files: Mapping[str, bytes], done: bytes) -> None:
+    """`files`, then the `DONE` manifest, written synced into the hidden directory `tmp`, which
+    is then renamed to `final` (replacing what is there): a kill leaves `final` whole or absent.
+    Raises OSError (the caller removes `tmp`)."""
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    for name, data in files.items():
+        _fs.write_synced(tmp / name, data)
+    _fs.write_synced(tmp / "DONE", done)
+    _fs.fsync_dir(tmp)
+    if final.exists():
+        shutil.rmtree(final)
+    os.rename(tmp, final)
+
+
 class RunStore:
     """The writer of one run directory. Create it with `RunStore.create` or `RunStore.resume`."""
 
@@ -522,26 +545,15 @@ class RunStore:
         files["metrics.json"] = _json_bytes(m, "metrics")
         done: dict[str, Any] = {"episode": k, "saved_utc": _now_utc(), "files": {n: len(b) for n, b in files.items()}}
         if grid_extent_mm is not None:
-            ext = [float(v) for v in grid_extent_mm]
-            if len(ext) != 4 or not all(math.isfinite(v) for v in ext) or ext[2] <= ext[0] or ext[3] <= ext[1]:
-                raise DataError(f"grid_extent_mm: expected (x0, y0, x1, y1) with x1 > x0, y1 > y0, got {grid_extent_mm!r}")
-            done["grid_extent_mm"] = ext
+            done["grid_extent_mm"] = _check_extent(grid_extent_mm)
         writer = self._writers.get(k)
         if writer is not None and not writer.closed:
             writer.sync()  # the raw data of a complete episode is durable before it is complete
         episodes = self.path / "episodes"
         final = episodes / episode_name(k)
         tmp = episodes / f".tmp-{episode_name(k)}-{os.getpid()}"
-        try:
-            shutil.rmtree(tmp, ignore_errors=True)
-            if final.exists():  # left by a crash before resume: never a complete episode
-                shutil.rmtree(final)
-            tmp.mkdir()
-            for name, data in files.items():
-                _fs.write_synced(tmp / name, data)
-            _fs.write_synced(tmp / "DONE", _json_bytes(done, "DONE"))
-            _fs.fsync_dir(tmp)
-            os.rename(tmp, final)
+        try:  # an existing `final` was left by a crash before resume: never a complete episode
+            _publish_dir(tmp, final, files, _json_bytes(done, "DONE"))
             _fs.fsync_dir(episodes)
             _fs.append_synced(self.path / "metrics.jsonl", (json.dumps(m, allow_nan=False) + "\n").encode())
         except OSError as exc:
@@ -578,19 +590,11 @@ class RunStore:
         done: dict[str, Any] = {"after_episode": self._last, "saved_utc": _now_utc(),
                                 "files": {n: len(b) for n, b in files.items()}}
         if grid_extent_mm is not None:
-            done["grid_extent_mm"] = [float(v) for v in grid_extent_mm]
+            done["grid_extent_mm"] = _check_extent(grid_extent_mm)
         final = self.path / CONSOLIDATED
         tmp = self.path / f".tmp-{CONSOLIDATED}-{os.getpid()}"
         try:
-            shutil.rmtree(tmp, ignore_errors=True)
-            tmp.mkdir()
-            for name, data in files.items():
-                _fs.write_synced(tmp / name, data)
-            _fs.write_synced(tmp / "DONE", _json_bytes(done, "DONE"))
-            _fs.fsync_dir(tmp)
-            if final.exists():
-                shutil.rmtree(final)
-            os.rename(tmp, final)
+            _publish_dir(tmp, final, files, _json_bytes(done, "DONE"))
             _fs.fsync_dir(self.path)
         except OSError as exc:
             shutil.rmtree(tmp, ignore_errors=True)

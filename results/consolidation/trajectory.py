@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from hapctl.loop.references import block_split
+from hapctl.loop.references import block_split, consolidation_block, consolidation_config
 from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model import conditional_mse
 from hapctl.model.train import OnlineTrainer
@@ -31,14 +30,14 @@ def main() -> None:
     a = ap.parse_args()
     run, scene, cfg, online, tare = load_sim_run(a.run)
     lc = cfg.loop
-    mc = replace(cfg.model, learning_rate=a.lr, learning_rate_min=min(cfg.model.learning_rate_min, a.lr))
+    mc = consolidation_config(cfg.model, a.lr)
     parts = [sample_conditions(ep.samples, bool(mc.motion_condition)) for ep in run.episodes]
     x = np.concatenate([p[0] for p in parts])
     c = np.concatenate([p[1] for p in parts])
     ts = sim_testset(scene, cfg.sim, lc.seed, lc.test_lane_mm, lc.test_speed_mm_s, lc.feature_radius_mm,
                      str(run.config.get("loop", {}).get("test_axes", "x")),
                      noise_seed=stored_noise_stream(run.config))
-    fit, val = block_split(len(x), int(min(200, max(10, len(x) // 20))))  # as references.consolidate
+    fit, val = block_split(len(x), consolidation_block(len(x)))  # as references.consolidate
     trainer = OnlineTrainer(mc, seed=lc.seed)
     trainer.add(x[fit], c[fit])
     rows = []
