@@ -104,6 +104,10 @@ class LoopConfig:
     consolidate_learning_rate: float = 3e-4
     """Learning rate of the consolidation (the rate at which the default model fits a scene
     closest; docs/science.md §29)."""
+    consolidate_weighting: str = "uniform"
+    """How the consolidation weighs the run's samples: "uniform", every sample alike; "online",
+    as the online trainer's batches drew them (each step from the samples held then, so the
+    early samples far more often than the late; docs/science.md §31)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -138,3 +142,5 @@ class LoopConfig:
               "must be 0 (no consolidation) or more")
         check(0 < self.consolidate_learning_rate <= 0.1, "loop.consolidate_learning_rate",
               "must be in (0, 0.1]")
+        check(self.consolidate_weighting in ("uniform", "online"), "loop.consolidate_weighting",
+              "must be \"uniform\" or \"online\"")

@@ -537,9 +537,10 @@ class Explorer:
         wall = time.perf_counter()
         lr = cfg.consolidate_learning_rate
         model, steps = consolidate(consolidation_config(trainer.config, lr), x, c, cfg.seed,
-                                   cfg.consolidate_max_steps)
+                                   cfg.consolidate_max_steps, cfg.consolidate_weighting)
         _, entropy = self.current_target(*self._recent_training([]), model=model)
         metrics = {"steps": steps, "max_steps": cfg.consolidate_max_steps, "learning_rate": lr,
+                   "weighting": cfg.consolidate_weighting,
                    "n_samples": len(x), **self.evaluate(entropy, model),
                    "wall_s": time.perf_counter() - wall}
         self.store.save_consolidated(checkpoint=model_checkpoint(model), entropy=entropy,

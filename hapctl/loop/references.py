@@ -117,23 +117,34 @@ def block_split(n: int, block: int = 200, every: int = 10, guard: int = 2
 
 def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int,
                          max_steps: int, check_every: int = 500, patience: int = 4,
-                         block: int = 200) -> tuple[Any, int]:
+                         block: int = 200, weights: np.ndarray | None = None) -> tuple[Any, int]:
     """Train a fresh CVAE offline on (x, c), windows in time order, until the conditional MSE
     on held-out stretches of the path (`block_split` with blocks of `block` windows) stops
-    improving (`patience` checks without a new best); returns the best model and its steps."""
+    improving (`patience` checks without a new best); returns the best model and its steps.
+    With `weights` (one per window), batches are drawn with those probabilities and the
+    held-out MSE is their weighted mean: the objective weighs the windows so."""
     from hapctl.model import conditional_mse
     from hapctl.model.train import OnlineTrainer
 
+    if weights is not None and np.shape(weights) != (len(x),):
+        raise DataError(f"weights of shape {np.shape(weights)} for {len(x)} windows (one per window)")
     fit, val = block_split(len(x), block)
     if len(val) == 0:
         raise DataError(f"too few windows ({len(x)}) to hold any out for the ceiling")
     trainer = OnlineTrainer(model_config, seed=seed)
     trainer.add(x[fit], c[fit])
+    if weights is not None:
+        trainer.set_draw_weights(weights[fit])
+    w_val = None if weights is None else weights[val] / weights[val].sum()
     best, best_state, best_steps, since = math.inf, None, 0, 0
     while trainer.steps < max_steps and since < patience:
         trainer.train_steps(min(check_every, max_steps - trainer.steps))  # never past max_steps
         m = trainer.model_copy()
-        score = float(conditional_mse(m, x[val], c[val]))
+        if w_val is None:
+            score = float(conditional_mse(m, x[val], c[val]))
+        else:
+            per = np.asarray(conditional_mse(m, x[val], c[val], reduction="none"), dtype=np.float64)
+            score = float(per @ w_val)
         if score < best * (1 - 1e-3):
             best, best_state, best_steps, since = score, m, trainer.steps, 0
         else:
@@ -155,13 +166,25 @@ def consolidation_config(model_config: Any, learning_rate: float) -> Any:
                    learning_rate_min=min(model_config.learning_rate_min, learning_rate))
 
 
-def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_steps: int
-                ) -> tuple[Any, int]:
+CONSOLIDATION_WEIGHTINGS = ("uniform", "online")
+
+
+def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_steps: int,
+                weighting: str = "uniform") -> tuple[Any, int]:
     """A run's own samples (x, c, windows in time order) trained into a fresh model until it
     converges: `train_to_convergence` with held-out blocks of `consolidation_block` windows.
     The loop's consolidation after its last episode (`[loop] consolidate_max_steps`) and
-    `hapctl diagnose --converged` train by this one rule."""
-    return train_to_convergence(model_config, x, c, seed, max_steps, block=consolidation_block(len(x)))
+    `hapctl diagnose --converged` train by this one rule. `weighting` "uniform" weighs every
+    window alike; "online" as the online trainer's draws weighed them
+    (`hapctl.model.train.online_draw_weights`: the early windows far more than the late)."""
+    from hapctl.model.train import online_draw_weights
+
+    if weighting not in CONSOLIDATION_WEIGHTINGS:
+        raise DataError(f"unknown consolidation weighting {weighting!r} "
+                        f"(one of {', '.join(CONSOLIDATION_WEIGHTINGS)})")
+    weights = online_draw_weights(len(x)) if weighting == "online" else None
+    return train_to_convergence(model_config, x, c, seed, max_steps, block=consolidation_block(len(x)),
+                                weights=weights)
 
 
 def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet | None, normalise: Any,

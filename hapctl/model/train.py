@@ -151,6 +151,21 @@ def replay_weights(c: np.ndarray, cell_mm: float, power: float = -1.0) -> np.nda
     return w / w.sum()
 
 
+def online_draw_weights(n: int, first: int = 16) -> np.ndarray:
+    """Each of `n` samples' share (in arrival order) of the batches an online trainer drew from
+    them: with batches drawn uniformly from the samples held at each step, steps taken at an
+    equal rate per sample added and none before `first` samples were held, sample i (1-based)
+    was drawn at each step with j >= i samples held with probability 1/j, so its share is
+    proportional to the sum of 1/j over j from max(i, first) to n (about ln(n / i)): the early
+    samples were drawn far more often than the last ones."""
+    if n < 1:
+        raise DataError(f"no samples to weigh (n = {n})")
+    inv = 1.0 / np.arange(1, n + 1, dtype=np.float64)
+    inv[: max(min(first, n), 1) - 1] = 0.0
+    w = np.cumsum(inv[::-1])[::-1]
+    return w / w.sum()
+
+
 class OnlineTrainer:
     """Trains a CVAE on a growing, thread-safe dataset; budget in steps per second of data."""
 
@@ -173,6 +188,7 @@ class OnlineTrainer:
         self._x = torch.empty((0, cfg.data_dim), dtype=torch.float32)
         self._c = torch.empty((0, cfg.cond_width), dtype=torch.float32)
         self._n = 0
+        self._draw_weights: torch.Tensor | None = None
         self.steps = 0  # optimiser steps taken in total
         self.data_s = 0.0  # seconds of data credited through train_for
         self._owed = 0.0  # fractional steps carried to the next call
@@ -239,6 +255,23 @@ class OnlineTrainer:
     def _batch_source(self) -> tuple[torch.Tensor, torch.Tensor, int]:
         with self._data_lock:
             return self._x, self._c, self._n
+
+    def set_draw_weights(self, weights: np.ndarray | None) -> None:
+        """Draw each batch from the samples held now with these probabilities (one per sample,
+        non-negative, normalised here) instead of uniformly; None: uniformly again. For a fixed
+        dataset (an offline consolidation): samples added later are never drawn while weights
+        are set. Not with `config.replay_cell_mm` > 0, which sets its own."""
+        if weights is None:
+            self._draw_weights = None
+            return
+        if self.config.replay_cell_mm > 0:
+            raise ConfigError("draw weights and replay by cell (model.replay_cell_mm > 0) exclude "
+                              "each other")
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (self.n_samples,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise DataError(f"draw weights must be {self.n_samples} finite non-negative numbers, "
+                            f"not all zero (got shape {w.shape})")
+        self._draw_weights = torch.from_numpy(w / w.sum())
 
     # ------------------------------------------------------------------ training
     def owed_steps(self, collected_s: float) -> int:
@@ -321,9 +354,12 @@ class OnlineTrainer:
         s_loss = s_nll = s_kl = 0.0
         # replay by cell draws from the samples held now, with their weights; else every step
         # draws from all samples held at that step
-        held = self._batch_source() if n_steps > 0 and self.config.replay_cell_mm > 0 else None
-        weights = None if held is None else torch.from_numpy(replay_weights(
-            held[1][: held[2]].numpy(), self.config.replay_cell_mm, self.config.replay_power))
+        fixed = self._draw_weights is not None or self.config.replay_cell_mm > 0
+        held = self._batch_source() if n_steps > 0 and fixed else None
+        weights = self._draw_weights
+        if held is not None and weights is None:
+            weights = torch.from_numpy(replay_weights(
+                held[1][: held[2]].numpy(), self.config.replay_cell_mm, self.config.replay_power))
         for _ in range(n_steps):
             x_buf, c_buf, n = held or self._batch_source()
             with self._step_lock:

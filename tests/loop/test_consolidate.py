@@ -112,6 +112,38 @@ def test_a_run_killed_while_consolidating_consolidates_on_resume(consolidated_ru
     assert _consolidated(out)["steps"] == first["steps"]
 
 
+def test_a_consolidation_weighted_as_the_online_draws_is_another_model(consolidated_run, tmp_path,
+                                                                       monkeypatch, loop_cache) -> None:
+    """`consolidate_weighting = "online"` trains on the same samples, drawn as the online
+    trainer drew them: the metrics say so, and the model is not the uniform one."""
+    from dataclasses import replace
+
+    cfg, run, _ = consolidated_run
+    out = _copy(run, tmp_path)
+    monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
+    uniform = _consolidated(out)
+    shutil.rmtree(out / "consolidated")
+    (out / "summary.json").unlink()
+    online = replace(cfg, loop=replace(cfg.loop, consolidate_weighting="online"))
+    run_sim("leaf", online, out, resume=True, quiet=True)
+    weighted = _consolidated(out)
+    assert uniform["weighting"] == "uniform" and weighted["weighting"] == "online"
+    assert weighted["n_samples"] == uniform["n_samples"] and 0 < weighted["steps"] <= STEPS
+    assert weighted["test_cond_mse"] != pytest.approx(uniform["test_cond_mse"], rel=1e-4)
+
+
+def test_the_consolidation_refuses_an_unknown_weighting_and_misfit_weights() -> None:
+    from hapctl.errors import DataError
+    from hapctl.loop.references import consolidate, train_to_convergence
+    from hapctl.model.config import ModelConfig
+
+    x, c = np.full((400, 57), 0.5), np.zeros((400, 2))
+    with pytest.raises(DataError, match="weighting 'late'"):
+        consolidate(ModelConfig(), x, c, seed=0, max_steps=10, weighting="late")
+    with pytest.raises(DataError, match="399"):
+        train_to_convergence(ModelConfig(), x, c, seed=0, max_steps=10, weights=np.ones(399))
+
+
 def test_a_consolidation_that_does_not_follow_the_last_episode_is_ignored(consolidated_run,
                                                                           tmp_path) -> None:
     out = _copy(consolidated_run[1], tmp_path)
@@ -124,7 +156,8 @@ def test_a_consolidation_that_does_not_follow_the_last_episode_is_ignored(consol
 
 
 @pytest.mark.parametrize("line, needle", [("consolidate_max_steps = -1", "loop.consolidate_max_steps"),
-                                          ("consolidate_learning_rate = 0", "loop.consolidate_learning_rate")])
+                                          ("consolidate_learning_rate = 0", "loop.consolidate_learning_rate"),
+                                          ('consolidate_weighting = "late"', "loop.consolidate_weighting")])
 def test_a_bad_consolidation_setting_is_named(line, needle, tmp_path, capsys) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(f"[loop]\n{line}\n")

@@ -13,7 +13,13 @@ from torch import nn
 
 from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
 from hapctl.model.config import ModelConfig
-from hapctl.model.train import OnlineTrainer, config_from_checkpoint, load_model, replay_weights
+from hapctl.model.train import (
+    OnlineTrainer,
+    config_from_checkpoint,
+    load_model,
+    online_draw_weights,
+    replay_weights,
+)
 
 SMALL = ModelConfig(batch_size=32, steps_per_data_s=10.0)
 
@@ -423,3 +429,82 @@ def test_balanced_replay_is_bit_for_bit_repeatable_in_lockstep(rng) -> None:
     plain.add(*a.data())
     plain.train_for(3.0)
     assert not _same(_weights(plain), _weights(a))
+
+
+def _recording(tr: OnlineTrainer) -> list[np.ndarray]:
+    """The first condition column of every batch `tr` draws from now on."""
+    drawn: list[np.ndarray] = []
+    real_loss = tr.model.loss
+
+    def recording_loss(xb, cb, generator=None):
+        drawn.append(cb[:, 0].numpy().copy())
+        return real_loss(xb, cb, generator=generator)
+
+    tr.model.loss = recording_loss  # type: ignore[method-assign]
+    return drawn
+
+
+def test_online_draw_weights_follow_the_rule_one_sample_at_a_time() -> None:
+    """The rule summed directly: one sample arrives, then one step draws from all held; each
+    held sample's share of that step is 1/n. No steps before `first` are held."""
+    n, first = 300, 16
+    direct = np.zeros(n)
+    for held in range(first, n + 1):
+        direct[:held] += 1.0 / held
+    np.testing.assert_allclose(online_draw_weights(n, first), direct / direct.sum(), rtol=1e-12)
+    w = online_draw_weights(n, first)
+    assert np.all(np.diff(w) <= 0) and w[0] == w[first - 1] and w[0] / w[-1] > 30
+    np.testing.assert_allclose(online_draw_weights(5, first=1), np.array([137, 77, 47, 27, 12]) / 300)
+
+
+def test_online_draw_weights_are_an_online_trainers_share_of_draws(rng) -> None:
+    """An OnlineTrainer fed 40 chunks of 50 samples, each followed by the steps owed for it,
+    draws each quarter of the samples (in arrival order) as often as the weights say: the first
+    quarter about 0.6 of all draws, the last about 0.07, not a quarter each."""
+    x, c = _data(rng, 2000)
+    c[:, 0] = np.arange(2000)  # the arrival index, recorded through the batches
+    tr = OnlineTrainer(ModelConfig(batch_size=256, steps_per_data_s=5.0), seed=0)
+    drawn = _recording(tr)
+    for k in range(40):
+        tr.add(x[50 * k: 50 * (k + 1)], c[50 * k: 50 * (k + 1)])
+        tr.train_for(1.0)
+    idx = np.concatenate(drawn).astype(int)
+    got = np.bincount(idx // 500, minlength=4) / len(idx)
+    want = online_draw_weights(2000, first=50).reshape(4, 500).sum(axis=1)
+    assert want[0] > 0.55 and want[3] < 0.1
+    np.testing.assert_allclose(got, want, atol=0.012)
+
+
+def test_draw_weights_set_the_share_of_the_batches(rng) -> None:
+    """900 samples in one corner weighted 1 each, 100 in the other weighted 9 each: half the
+    draws from each corner; None draws uniformly again (a tenth from the second)."""
+    x, c = _data(rng, 1000)
+    c[:900] = rng.uniform(0.0, 2.0, (900, 2))
+    c[900:] = rng.uniform(100.0, 102.0, (100, 2))
+    tr = OnlineTrainer(ModelConfig(batch_size=256), seed=0)
+    tr.add(x, c)
+    drawn = _recording(tr)
+    tr.set_draw_weights(np.r_[np.ones(900), np.full(100, 9.0)])
+    tr.train_steps(20)
+    assert float(np.mean(np.concatenate(drawn) > 50.0)) == pytest.approx(0.5, abs=0.03)
+    drawn.clear()
+    tr.set_draw_weights(None)
+    tr.train_steps(20)
+    assert float(np.mean(np.concatenate(drawn) > 50.0)) == pytest.approx(0.1, abs=0.03)
+
+
+@pytest.mark.parametrize("weights, needle", [(np.ones(9), "10 finite"), (np.r_[-1.0, np.ones(9)], "non-negative"),
+                                             (np.zeros(10), "not all zero"),
+                                             (np.r_[np.nan, np.ones(9)], "finite")])
+def test_bad_draw_weights_are_refused(rng, weights: np.ndarray, needle: str) -> None:
+    tr = OnlineTrainer(SMALL, seed=0)
+    tr.add(*_data(rng, 10))
+    with pytest.raises(DataError, match=needle):
+        tr.set_draw_weights(weights)
+
+
+def test_draw_weights_and_replay_by_cell_exclude_each_other(rng) -> None:
+    tr = OnlineTrainer(ModelConfig(replay_cell_mm=5.0), seed=0)
+    tr.add(*_data(rng, 10))
+    with pytest.raises(ConfigError, match="replay_cell_mm"):
+        tr.set_draw_weights(np.ones(10))
