@@ -57,22 +57,28 @@ def serve(
 
 @app.command("run")
 def run_cmd(
-    scene: str = typer.Option("leaf", "--scene", help="Built-in scene name or a scene file (.yaml/.png)."),
+    scene: str = typer.Option(None, "--scene", help="Built-in scene name or a scene file (.yaml/.png; default: leaf, or with --resume the run's own)."),
     strategy: str = typer.Option(None, "--strategy", help=f"{' | '.join(STRATEGIES)} (default: the config's, active)."),
     budget_mm: float = typer.Option(None, "--budget-mm", help="Path length every strategy spends (mm; default: the config's)."),
     seed: int = typer.Option(None, "--seed", help="Seed of the world, the model and the baselines (default: the config's)."),
     out: Path = typer.Option(..., "--out", help="Run directory to create (or to continue with --resume)."),
-    config: Path = typer.Option(None, "--config", help="TOML file with [loop] [model] [align] [planner] [sim] tables."),
+    config: Path = typer.Option(None, "--config", help="TOML file with [loop] [model] [align] [planner] [sim] tables (default: the defaults, or with --resume the run's own)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last completed episode."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing run in --out."),
     report: bool = typer.Option(True, "--report/--no-report", help="Write the HTML report at the end."),
     json_out: bool = typer.Option(False, "--json", help="Print a JSON summary as the last line."),
 ) -> None:
     """Run an exploration on the lockstep PyBullet simulator and store it in --out."""
-    from hapctl.loop.run import load_run_config, run_sim
+    from hapctl.loop.run import load_run_config, run_sim, stored_run_config, with_loop_overrides
 
-    cfg = load_run_config(config, strategy=strategy, budget_mm=budget_mm, seed=seed)
-    summary = run_sim(scene, cfg, out, resume=resume, overwrite=overwrite, quiet=json_out)
+    overrides = {"strategy": strategy, "budget_mm": budget_mm, "seed": seed}
+    if resume and config is None:  # continue the run as it began (a budget may be extended)
+        own, own_scene = stored_run_config(out)
+        cfg = with_loop_overrides(own, **overrides)
+        scene = scene or own_scene
+    else:
+        cfg = load_run_config(config, **overrides)
+    summary = run_sim(scene or "leaf", cfg, out, resume=resume, overwrite=overwrite, quiet=json_out)
     if report:
         from hapctl.report import make_report
 

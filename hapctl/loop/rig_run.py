@@ -474,6 +474,9 @@ def run_on_rig(rig_cfg: RigConfig, cfg: Any, out_dir: str | Path, *, resume: boo
     store = None
     last = -1
     if resume:  # before the warm-up: a run that cannot be resumed fails at once
+        from hapctl.loop.run import check_resumable
+
+        check_resumable(out, cfg, ignore=("sim",))  # a rig run does not use [sim]
         store, last = RunStore.resume(out)
     holder: dict[str, Any] = {"store": store}
     log = _DriverLog()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -166,6 +167,69 @@ def with_loop_overrides(cfg: RunConfig, **loop_overrides: Any) -> RunConfig:
         raise ConfigError(str(exc)) from exc
 
 
+RESUMABLE = ("loop.budget_mm", "loop.budget_s", "loop.consolidate_max_steps",
+             "loop.consolidate_learning_rate", "loop.consolidate_weighting")
+"""The settings a resumed run may change: its budgets (to extend it) and what happens after
+its last episode. Anything else would continue the run under other rules than it began."""
+
+
+def _leaves(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_leaves(value, f"{name}."))
+        else:
+            out[name] = value
+    return out
+
+
+def stored_run_config(out_dir: str | Path) -> tuple[RunConfig, str]:
+    """The configuration a run in `out_dir` was created with, and its scene (a built-in name
+    or a scene file): what `--resume` continues when it is given no other."""
+    from hapctl.runs import load
+
+    try:
+        run = load(out_dir)
+    except DataError as exc:
+        raise ConfigError(f"cannot resume {out_dir}: {exc}") from exc
+    try:
+        cfg = run_config_from_mapping(run.config)
+    except ConfigError as exc:
+        raise ConfigError(f"cannot resume {out_dir}: its run.toml no longer reads: {exc}") from exc
+    return cfg, str(run.scene_meta.get("source", "")).removeprefix("builtin:")
+
+
+def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
+                    ignore: tuple[str, ...] = ()) -> None:
+    """Refuse (ConfigError naming the differences) to resume the run in `out_dir` with other
+    settings than it was created with, beyond `RESUMABLE` and the tables in `ignore` (a rig run
+    ignores `sim`), or, with `scene`, on another scene (its source or its cells)."""
+    from hapctl.runs import load
+
+    stored, _ = stored_run_config(out_dir)
+    was, now = _leaves(stored.to_mapping()), _leaves(cfg.to_mapping())
+    skip = tuple(f"{t}." for t in ignore)
+    changed = [k for k in sorted(set(was) | set(now))
+               if was.get(k) != now.get(k) and k not in RESUMABLE and not k.startswith(skip)]
+    if changed:
+        shown = "; ".join(f"{k} {was.get(k)!r} -> {now.get(k)!r}" for k in changed[:4])
+        more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""
+        raise ConfigError(f"cannot resume {out_dir} with other settings than it was run with: "
+                          f"{shown}{more} (resume without --config to continue with its own; "
+                          "only the budgets and the consolidation may change)")
+    if scene is not None:
+        run = load(out_dir)
+        source = str(run.scene_meta.get("source", ""))
+        if source != str(scene.source):
+            raise ConfigError(f"cannot resume {out_dir} on scene {scene.source}: it was run on "
+                              f"{source or 'another scene'} (resume without --scene to continue on it)")
+        if not all(k in run.scene and np.array_equal(run.scene[k], v)
+                   for k, v in (("height_mm", scene.height_mm), ("material", scene.material))):
+            raise ConfigError(f"cannot resume {out_dir}: its scene {source} has changed since "
+                              "the run began")
+
+
 def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any = None,
             loop: LoopConfig | None = None) -> Any:
     """The plans' limits: the gantry's (the slower axis), or `[loop] vmax_mm_s`, `amax_mm_s2`
@@ -245,6 +309,7 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
                   "token_mm": list(scene.token_mm), "workspace_mm": list(workspace),
                   "source": str(scene.source)}
     if resume:
+        check_resumable(out_dir, cfg, scene)  # before the store is reopened (and repaired)
         store, last = RunStore.resume(out_dir)
     else:
         store = RunStore.create(out_dir, cfg.to_mapping(), scene_arrays, scene_meta,
