@@ -204,7 +204,8 @@ def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
                     ignore: tuple[str, ...] = ()) -> None:
     """Refuse (ConfigError naming the differences) to resume the run in `out_dir` with other
     settings than it was created with, beyond `RESUMABLE` and the tables in `ignore` (a rig run
-    ignores `sim`), or, with `scene`, on another scene (its source or its cells)."""
+    ignores `sim`), or, with `scene`, on another scene: other cells (heights, materials; the
+    same cells under another path are the same scene)."""
     from hapctl.runs import load
 
     stored, _ = stored_run_config(out_dir)
@@ -221,11 +222,12 @@ def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
     if scene is not None:
         run = load(out_dir)
         source = str(run.scene_meta.get("source", ""))
-        if source != str(scene.source):
+        same = all(k in run.scene and np.array_equal(run.scene[k], v)
+                   for k, v in (("height_mm", scene.height_mm), ("material", scene.material)))
+        if not same and source != str(scene.source):
             raise ConfigError(f"cannot resume {out_dir} on scene {scene.source}: it was run on "
                               f"{source or 'another scene'} (resume without --scene to continue on it)")
-        if not all(k in run.scene and np.array_equal(run.scene[k], v)
-                   for k, v in (("height_mm", scene.height_mm), ("material", scene.material))):
+        if not same:
             raise ConfigError(f"cannot resume {out_dir}: its scene {source} has changed since "
                               "the run began")
 

@@ -119,8 +119,27 @@ def test_a_rig_resume_ignores_the_sim_table_only(started) -> None:
     own, _ = stored_run_config(out)
     other_sim = replace(own, sim=replace(own.sim, physics_hz=2000.0))
     check_resumable(out, other_sim, ignore=("sim",))
-    with pytest.raises(ConfigError, match="sim.physics_hz"):
+    with pytest.raises(ConfigError, match=r"sim\.physics_hz"):
         check_resumable(out, other_sim)
-    with pytest.raises(ConfigError, match="align.lag_s"):
+    with pytest.raises(ConfigError, match=r"align\.lag_s"):
         check_resumable(out, replace(own, align=replace(own.align, lag_s=own.align.lag_s + 0.1)),
                         ignore=("sim",))
+
+
+def test_the_same_scene_file_under_another_path_is_the_same_scene(tmp_path) -> None:
+    import shutil
+
+    import yaml
+
+    from sim.scenes import load_scene
+
+    src = tmp_path / "mine.yaml"
+    src.write_text(yaml.safe_dump({"features": [{"shape": "circle", "center_mm": [70, 70],
+                                                 "radius_mm": 10, "height_mm": 1.0}]}))
+    out = tmp_path / "run"
+    _started_run(out, RunConfig(), str(src))
+    moved = tmp_path / "moved" / "mine.yaml"
+    moved.parent.mkdir()
+    shutil.copy(src, moved)
+    cfg = stored_run_config(out)[0]
+    check_resumable(out, cfg, load_scene(moved))  # no error
