@@ -98,15 +98,21 @@ def test_diagnose_converged_trains_the_same_model_from_the_stored_samples(consol
     assert d["test_mse_converged"] == pytest.approx(m["test_cond_mse"], rel=1e-6)
 
 
-def test_a_run_killed_while_consolidating_consolidates_on_resume(consolidated_run, tmp_path,
-                                                                  monkeypatch, loop_cache) -> None:
-    cfg, run, summary = consolidated_run
+def _reconsolidated(run: Path, tmp_path: Path, cfg) -> tuple[Path, dict, dict]:
+    """A copy of `run` as killed while consolidating (no `consolidated/`, no summary), resumed
+    with `cfg`: (the copy, the first consolidation's metrics, the resumed run's summary)."""
     out = _copy(run, tmp_path)
-    monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
     first = _consolidated(out)
     shutil.rmtree(out / "consolidated")
     (out / "summary.json").unlink()
-    again = run_sim("leaf", cfg, out, resume=True, quiet=True)
+    return out, first, run_sim("leaf", cfg, out, resume=True, quiet=True)
+
+
+def test_a_run_killed_while_consolidating_consolidates_on_resume(consolidated_run, tmp_path,
+                                                                  monkeypatch, loop_cache) -> None:
+    cfg, run, summary = consolidated_run
+    monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
+    out, first, again = _reconsolidated(run, tmp_path, cfg)
     assert again["episodes_this_session"] == 0
     assert again["test_cond_mse_features"] == summary["test_cond_mse_features"]
     assert _consolidated(out)["steps"] == first["steps"]
@@ -119,13 +125,9 @@ def test_a_consolidation_weighted_as_the_online_draws_is_another_model(consolida
     from dataclasses import replace
 
     cfg, run, _ = consolidated_run
-    out = _copy(run, tmp_path)
     monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
-    uniform = _consolidated(out)
-    shutil.rmtree(out / "consolidated")
-    (out / "summary.json").unlink()
     online = replace(cfg, loop=replace(cfg.loop, consolidate_weighting="online"))
-    run_sim("leaf", online, out, resume=True, quiet=True)
+    out, uniform, _ = _reconsolidated(run, tmp_path, online)
     weighted = _consolidated(out)
     assert uniform["weighting"] == "uniform" and weighted["weighting"] == "online"
     assert weighted["n_samples"] == uniform["n_samples"] and 0 < weighted["steps"] <= STEPS

@@ -392,17 +392,8 @@ def test_replay_weights_are_one_over_the_samples_in_a_cell() -> None:
     np.testing.assert_allclose(replay_weights(c, 2.5, 1.0) * 14, [3, 3, 2, 2, 3, 1])
 
 
-@pytest.mark.parametrize("cell_mm, power, share", [(0.0, -1.0, 0.1), (2.5, -1.0, 0.5), (2.5, 0.0, 0.1),
-                                                    (2.5, 1.0, 0.1 * 0.1 / (0.9 * 0.9 + 0.1 * 0.1))])
-def test_replay_by_cell_draws_the_cells_as_its_power_says(rng, cell_mm: float, power: float,
-                                                          share: float) -> None:
-    """900 samples in one corner of the scene and 100 in the other: uniform draws take a tenth of
-    their batches from the second, balanced replay half, emphasised replay (+1) 1.2 %."""
-    x, c = _data(rng, 1000)
-    c[:900] = rng.uniform(0.0, 2.0, (900, 2))
-    c[900:] = rng.uniform(100.0, 102.0, (100, 2))
-    tr = OnlineTrainer(ModelConfig(batch_size=256, replay_cell_mm=cell_mm, replay_power=power), seed=0)
-    tr.add(x, c)
+def _recording(tr: OnlineTrainer) -> list[np.ndarray]:
+    """The first condition column of every batch `tr` draws from now on."""
     drawn: list[np.ndarray] = []
     real_loss = tr.model.loss
 
@@ -411,6 +402,26 @@ def test_replay_by_cell_draws_the_cells_as_its_power_says(rng, cell_mm: float, p
         return real_loss(xb, cb, generator=generator)
 
     tr.model.loss = recording_loss  # type: ignore[method-assign]
+    return drawn
+
+
+def _two_corners(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """900 samples in one corner of the scene (x < 2 mm) and 100 in the other (x > 100 mm)."""
+    x, c = _data(rng, 1000)
+    c[:900] = rng.uniform(0.0, 2.0, (900, 2))
+    c[900:] = rng.uniform(100.0, 102.0, (100, 2))
+    return x, c
+
+
+@pytest.mark.parametrize("cell_mm, power, share", [(0.0, -1.0, 0.1), (2.5, -1.0, 0.5), (2.5, 0.0, 0.1),
+                                                    (2.5, 1.0, 0.1 * 0.1 / (0.9 * 0.9 + 0.1 * 0.1))])
+def test_replay_by_cell_draws_the_cells_as_its_power_says(rng, cell_mm: float, power: float,
+                                                          share: float) -> None:
+    """900 samples in one corner of the scene and 100 in the other: uniform draws take a tenth of
+    their batches from the second, balanced replay half, emphasised replay (+1) 1.2 %."""
+    tr = OnlineTrainer(ModelConfig(batch_size=256, replay_cell_mm=cell_mm, replay_power=power), seed=0)
+    tr.add(*_two_corners(rng))
+    drawn = _recording(tr)
     tr.train_steps(20)
     got = float(np.mean(np.concatenate(drawn) > 50.0))
     assert got == pytest.approx(share, abs=0.03 if share > 0.05 else 0.006)
@@ -429,19 +440,6 @@ def test_balanced_replay_is_bit_for_bit_repeatable_in_lockstep(rng) -> None:
     plain.add(*a.data())
     plain.train_for(3.0)
     assert not _same(_weights(plain), _weights(a))
-
-
-def _recording(tr: OnlineTrainer) -> list[np.ndarray]:
-    """The first condition column of every batch `tr` draws from now on."""
-    drawn: list[np.ndarray] = []
-    real_loss = tr.model.loss
-
-    def recording_loss(xb, cb, generator=None):
-        drawn.append(cb[:, 0].numpy().copy())
-        return real_loss(xb, cb, generator=generator)
-
-    tr.model.loss = recording_loss  # type: ignore[method-assign]
-    return drawn
 
 
 def test_online_draw_weights_follow_the_rule_one_sample_at_a_time() -> None:
@@ -478,11 +476,8 @@ def test_online_draw_weights_are_an_online_trainers_share_of_draws(rng) -> None:
 def test_draw_weights_set_the_share_of_the_batches(rng) -> None:
     """900 samples in one corner weighted 1 each, 100 in the other weighted 9 each: half the
     draws from each corner; None draws uniformly again (a tenth from the second)."""
-    x, c = _data(rng, 1000)
-    c[:900] = rng.uniform(0.0, 2.0, (900, 2))
-    c[900:] = rng.uniform(100.0, 102.0, (100, 2))
     tr = OnlineTrainer(ModelConfig(batch_size=256), seed=0)
-    tr.add(x, c)
+    tr.add(*_two_corners(rng))
     drawn = _recording(tr)
     tr.set_draw_weights(np.r_[np.ones(900), np.full(100, 9.0)])
     tr.train_steps(20)
