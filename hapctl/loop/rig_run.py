@@ -476,7 +476,10 @@ def run_on_rig(rig_cfg: RigConfig, cfg: Any, out_dir: str | Path, *, resume: boo
     if resume:  # before the warm-up: a run that cannot be resumed fails at once
         from hapctl.loop.run import check_resumable
 
-        check_resumable(out, cfg, ignore=("sim",))  # a rig run does not use [sim]
+        # as the session will run it (plans end at rest); [sim] is not used, [rig] (ports,
+        # devices) may change, and the workspace is checked against the rig's once it is open
+        check_resumable(out, replace(cfg, planner=replace(cfg.planner, end_at_rest=True)),
+                        ignore=("sim", "rig", "model.workspace_mm"))
         store, last = RunStore.resume(out)
     holder: dict[str, Any] = {"store": store}
     log = _DriverLog()

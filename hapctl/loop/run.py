@@ -184,9 +184,10 @@ def _leaves(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def stored_run_config(out_dir: str | Path) -> tuple[RunConfig, str]:
-    """The configuration a run in `out_dir` was created with, and its scene (a built-in name
-    or a scene file): what `--resume` continues when it is given no other."""
+def stored_run_config(out_dir: str | Path, ignore: tuple[str, ...] = ()) -> tuple[RunConfig, str]:
+    """The configuration a run in `out_dir` was created with (without the tables in `ignore`,
+    e.g. a rig run's `rig`), and its scene (a built-in name or a scene file): what `--resume`
+    continues when it is given no other."""
     from hapctl.runs import load
 
     try:
@@ -194,7 +195,7 @@ def stored_run_config(out_dir: str | Path) -> tuple[RunConfig, str]:
     except DataError as exc:
         raise ConfigError(f"cannot resume {out_dir}: {exc}") from exc
     try:
-        cfg = run_config_from_mapping(run.config)
+        cfg = run_config_from_mapping({k: v for k, v in run.config.items() if k not in ignore})
     except ConfigError as exc:
         raise ConfigError(f"cannot resume {out_dir}: its run.toml no longer reads: {exc}") from exc
     return cfg, str(run.scene_meta.get("source", "")).removeprefix("builtin:")
@@ -203,21 +204,23 @@ def stored_run_config(out_dir: str | Path) -> tuple[RunConfig, str]:
 def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
                     ignore: tuple[str, ...] = ()) -> None:
     """Refuse (ConfigError naming the differences) to resume the run in `out_dir` with other
-    settings than it was created with, beyond `RESUMABLE` and the tables in `ignore` (a rig run
-    ignores `sim`), or, with `scene`, on another scene: other cells (heights, materials; the
-    same cells under another path are the same scene)."""
+    settings than it was created with, beyond `RESUMABLE` and the tables or fields in `ignore`
+    (a rig run's `sim` and `rig`), or, with `scene`, on another scene: other cells (heights,
+    materials; the same cells under another path are the same scene)."""
     from hapctl.runs import load
 
-    stored, _ = stored_run_config(out_dir)
+    stored, _ = stored_run_config(out_dir, ignore)
     was, now = _leaves(stored.to_mapping()), _leaves(cfg.to_mapping())
-    skip = tuple(f"{t}." for t in ignore)
-    changed = [k for k in sorted(set(was) | set(now))
-               if was.get(k) != now.get(k) and k not in RESUMABLE and not k.startswith(skip)]
+
+    def kept(key: str) -> bool:
+        return key not in RESUMABLE and not any(key == i or key.startswith(f"{i}.") for i in ignore)
+
+    changed = [k for k in sorted(set(was) | set(now)) if was.get(k) != now.get(k) and kept(k)]
     if changed:
         shown = "; ".join(f"{k} {was.get(k)!r} -> {now.get(k)!r}" for k in changed[:4])
         more = f" and {len(changed) - 4} more" if len(changed) > 4 else ""
         raise ConfigError(f"cannot resume {out_dir} with other settings than it was run with: "
-                          f"{shown}{more} (resume without --config to continue with its own; "
+                          f"{shown}{more} (resume with the run's own settings; "
                           "only the budgets and the consolidation may change)")
     if scene is not None:
         run = load(out_dir)

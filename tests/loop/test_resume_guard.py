@@ -113,17 +113,28 @@ def test_a_scene_file_changed_since_the_run_began_is_refused(tmp_path) -> None:
         check_resumable(out, cfg, load_scene(src))
 
 
-def test_a_rig_resume_ignores_the_sim_table_only(started) -> None:
-    """`hapctl rig run --resume` checks the run's tables but `[sim]`, which a rig does not use."""
-    out, _ = started
-    own, _ = stored_run_config(out)
-    other_sim = replace(own, sim=replace(own.sim, physics_hz=2000.0))
-    check_resumable(out, other_sim, ignore=("sim",))
-    with pytest.raises(ConfigError, match=r"sim\.physics_hz"):
-        check_resumable(out, other_sim)
+def test_a_rig_resume_checks_the_tables_a_rig_run_stores(tmp_path) -> None:
+    """A rig run's run.toml has a `[rig]` table and no `[sim]`, and its plans end at rest over
+    the rig's workspace: `hapctl rig run --resume` (which ignores these) accepts its own
+    settings and names any other."""
+    from hapctl.runs import RunStore
+
+    cfg = RunConfig()
+    stored = replace(cfg, model=replace(cfg.model, workspace_mm=(5.0, 5.0, 140.0, 140.0)),
+                     planner=replace(cfg.planner, end_at_rest=True))
+    config = {k: v for k, v in stored.to_mapping().items() if k != "sim"}
+    config["rig"] = {"gantry_port": "/dev/ttyUSB0", "scene": "leaf"}
+    out = tmp_path / "rig-run"
+    RunStore.create(out, config, {}, {"name": "leaf", "plant": "rig"}, strategy="active", seed=0,
+                    scene_name="leaf").close()
+    ignore = ("sim", "rig", "model.workspace_mm")
+    caller = replace(cfg, planner=replace(cfg.planner, end_at_rest=True))
+    check_resumable(out, replace(caller, sim=replace(caller.sim, physics_hz=2000.0)), ignore=ignore)
     with pytest.raises(ConfigError, match=r"align\.lag_s"):
-        check_resumable(out, replace(own, align=replace(own.align, lag_s=own.align.lag_s + 0.1)),
-                        ignore=("sim",))
+        check_resumable(out, replace(caller, align=replace(caller.align, lag_s=caller.align.lag_s + 0.1)),
+                        ignore=ignore)
+    with pytest.raises(ConfigError, match="unknown config table"):
+        check_resumable(out, caller)  # without ignoring [rig] it does not read as a sim run
 
 
 def test_the_same_scene_file_under_another_path_is_the_same_scene(tmp_path) -> None:
