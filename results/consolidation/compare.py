@@ -4,10 +4,11 @@ random walk paired by seed and its median, active's worst explained fraction on 
 cells and median salience AUC, and the worst final-over-first test MSE of either strategy (the
 final model's test MSE over episode 0's).
 
-    python results/consolidation/compare.py   # from the project's root, over ./*.jsonl
+    python results/consolidation/compare.py [DIR]   # over DIR/*.jsonl (default: this folder's)
 """
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,8 @@ HERE = Path(__file__).parent
 
 def main() -> None:
     rows = {}
-    for path in sorted(HERE.glob("*.jsonl")):
+    folder = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
+    for path in sorted(folder.glob("*.jsonl")):
         for line in path.read_text().splitlines():
             d = json.loads(line)
             protocol = "path" if "-path-" in d["run_id"] else "time"
