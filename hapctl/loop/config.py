@@ -12,6 +12,7 @@ STRATEGIES: tuple[str, ...] = ("active", "epistemic", "information", "uniform", 
 ERGODIC: tuple[str, ...] = ("active", "epistemic", "information", "uniform")  # planned by the ergodic planner
 SPREAD: tuple[str, ...] = ("epistemic", "information")  # plan on the spread over dropout masks
 TEST_NOISE: tuple[str, ...] = ("own", "run")  # the test pass's noise stream (`test_noise`)
+CONSOLIDATION_WEIGHTINGS: tuple[str, ...] = ("uniform", "online")  # `consolidate_weighting`
 
 
 @dataclass(frozen=True)
@@ -142,5 +143,5 @@ class LoopConfig:
               "must be 0 (no consolidation) or more")
         check(0 < self.consolidate_learning_rate <= 0.1, "loop.consolidate_learning_rate",
               "must be in (0, 0.1]")
-        check(self.consolidate_weighting in ("uniform", "online"), "loop.consolidate_weighting",
+        check(self.consolidate_weighting in CONSOLIDATION_WEIGHTINGS, "loop.consolidate_weighting",
               "must be \"uniform\" or \"online\"")

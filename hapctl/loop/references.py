@@ -166,9 +166,6 @@ def consolidation_config(model_config: Any, learning_rate: float) -> Any:
                    learning_rate_min=min(model_config.learning_rate_min, learning_rate))
 
 
-CONSOLIDATION_WEIGHTINGS = ("uniform", "online")
-
-
 def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_steps: int,
                 weighting: str = "uniform") -> tuple[Any, int]:
     """A run's own samples (x, c, windows in time order) trained into a fresh model until it
@@ -177,6 +174,7 @@ def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_
     `hapctl diagnose --converged` train by this one rule. `weighting` "uniform" weighs every
     window alike; "online" as the online trainer's draws weighed them
     (`hapctl.model.train.online_draw_weights`: the early windows far more than the late)."""
+    from hapctl.loop.config import CONSOLIDATION_WEIGHTINGS
     from hapctl.model.train import online_draw_weights
 
     if weighting not in CONSOLIDATION_WEIGHTINGS:

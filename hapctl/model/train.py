@@ -352,8 +352,8 @@ class OnlineTrainer:
         batch = self.config.batch_size
         model.train()
         s_loss = s_nll = s_kl = 0.0
-        # replay by cell draws from the samples held now, with their weights; else every step
-        # draws from all samples held at that step
+        # draw weights, or replay by cell, draw from the samples held now with their weights;
+        # else every step draws uniformly from all samples held at that step
         fixed = self._draw_weights is not None or self.config.replay_cell_mm > 0
         held = self._batch_source() if n_steps > 0 and fixed else None
         weights = self._draw_weights
