@@ -118,6 +118,7 @@ def test_a_run_killed_while_consolidating_consolidates_on_resume(consolidated_ru
     assert _consolidated(out)["steps"] == first["steps"]
 
 
+@pytest.mark.slow  # a second consolidation (about 26 s); the weights' own tests are fast
 def test_a_consolidation_weighted_as_the_online_draws_is_another_model(consolidated_run, tmp_path,
                                                                        monkeypatch, loop_cache) -> None:
     """`consolidate_weighting = "online"` trains on the same samples, drawn as the online
