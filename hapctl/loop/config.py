@@ -13,6 +13,7 @@ ERGODIC: tuple[str, ...] = ("active", "epistemic", "information", "uniform")  # 
 SPREAD: tuple[str, ...] = ("epistemic", "information")  # plan on the spread over dropout masks
 TEST_NOISE: tuple[str, ...] = ("own", "run")  # the test pass's noise stream (`test_noise`)
 CONSOLIDATION_WEIGHTINGS: tuple[str, ...] = ("uniform", "online")  # `consolidate_weighting`
+TRAIN_FROM_SAMPLES = 16  # the loop's online trainer takes its first step once it holds this many
 
 
 @dataclass(frozen=True)

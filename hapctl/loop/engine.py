@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from hapctl.errors import ConfigError, DataError
-from hapctl.loop.config import ERGODIC, SPREAD, LoopConfig
+from hapctl.loop.config import ERGODIC, SPREAD, TRAIN_FROM_SAMPLES, LoopConfig
 from hapctl.loop.planning import ErgodicWorker, Plan, baseline_plan, truncate, truncate_time
 from hapctl.loop.plants import Plant
 from hapctl.loop.progress import Progress
@@ -411,7 +411,7 @@ class Explorer:
                                     trainer.add(xs, cs)
                             carry = batch[-2:]
                     # train for the data collected in this chunk
-                    if trainer.n_samples >= 16:
+                    if trainer.n_samples >= TRAIN_FROM_SAMPLES:
                         info = trainer.train_for(len(s.frames) / TACTILE_HZ, tick=self.plant.service)
                         steps += int(info.get("steps", 0))
                         if math.isfinite(info.get("loss", math.nan)):

@@ -174,13 +174,13 @@ def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_
     `hapctl diagnose --converged` train by this one rule. `weighting` "uniform" weighs every
     window alike; "online" as the online trainer's draws weighed them
     (`hapctl.model.train.online_draw_weights`: the early windows far more than the late)."""
-    from hapctl.loop.config import CONSOLIDATION_WEIGHTINGS
+    from hapctl.loop.config import CONSOLIDATION_WEIGHTINGS, TRAIN_FROM_SAMPLES
     from hapctl.model.train import online_draw_weights
 
     if weighting not in CONSOLIDATION_WEIGHTINGS:
         raise DataError(f"unknown consolidation weighting {weighting!r} "
                         f"(one of {', '.join(CONSOLIDATION_WEIGHTINGS)})")
-    weights = online_draw_weights(len(x)) if weighting == "online" else None
+    weights = online_draw_weights(len(x), TRAIN_FROM_SAMPLES) if weighting == "online" else None
     return train_to_convergence(model_config, x, c, seed, max_steps, block=consolidation_block(len(x)),
                                 weights=weights)
 

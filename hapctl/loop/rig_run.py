@@ -454,6 +454,14 @@ def _into_workspace(gantry: Any, workspace: tuple[float, float, float, float], m
         gantry.wait(120.0)
 
 
+def as_the_rig_runs_it(cfg: Any, workspace: tuple[float, float, float, float] | None = None) -> Any:
+    """`cfg` as a rig session runs it: every plan ends at rest (the machine stops between
+    episodes), positions normalised over the rig's `workspace` (once the gantry gives it)."""
+    if workspace is not None:
+        cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace))
+    return replace(cfg, planner=replace(cfg.planner, end_at_rest=True))
+
+
 def run_on_rig(rig_cfg: RigConfig, cfg: Any, out_dir: str | Path, *, resume: bool = False,
                overwrite: bool = False, quiet: bool = False) -> dict[str, Any]:
     """Run `cfg.loop.strategy` on the rig drivers and store it in `out_dir`; returns the summary.
@@ -476,10 +484,9 @@ def run_on_rig(rig_cfg: RigConfig, cfg: Any, out_dir: str | Path, *, resume: boo
     if resume:  # before the warm-up: a run that cannot be resumed fails at once
         from hapctl.loop.run import check_resumable
 
-        # as the session will run it (plans end at rest); [sim] is not used, [rig] (ports,
-        # devices) may change, and the workspace is checked against the rig's once it is open
-        check_resumable(out, replace(cfg, planner=replace(cfg.planner, end_at_rest=True)),
-                        ignore=("sim", "rig", "model.workspace_mm"))
+        # as the session will run it; [sim] is not used, [rig] (ports, devices) may change,
+        # and the workspace is checked against the rig's once it is open
+        check_resumable(out, as_the_rig_runs_it(cfg), ignore=("sim", "rig", "model.workspace_mm"))
         store, last = RunStore.resume(out)
     holder: dict[str, Any] = {"store": store}
     log = _DriverLog()
@@ -568,8 +575,7 @@ def _run_session(plant: Any, rig_cfg: RigConfig, cfg: Any, cal: Any, out: Path,
         lim = g.limits
         wx0, wy0, wx1, wy1 = (float(v) for v in lim.workspace_mm)
         workspace = (wx0, wy0, wx1, wy1)
-        cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace),
-                      planner=replace(cfg.planner, end_at_rest=True))
+        cfg = as_the_rig_runs_it(cfg, workspace)
         if holder["store"] is None:
             config = {k: v for k, v in cfg.to_mapping().items() if k != "sim"}
             config["rig"] = to_mapping(rig_cfg)

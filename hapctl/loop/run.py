@@ -184,10 +184,15 @@ def _leaves(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def stored_run_config(out_dir: str | Path, ignore: tuple[str, ...] = ()) -> tuple[RunConfig, str]:
-    """The configuration a run in `out_dir` was created with (without the tables in `ignore`,
-    e.g. a rig run's `rig`), and its scene (a built-in name or a scene file): what `--resume`
-    continues when it is given no other."""
+def run_settings(run: Any, ignore: tuple[str, ...] = ()) -> tuple[RunConfig, str]:
+    """The configuration a loaded run (`hapctl.runs.load`) was created with, without the tables
+    in `ignore` (e.g. a rig run's `rig`), and its scene as `load_scene` takes it (a built-in
+    name or a scene file; "" when the run does not name it)."""
+    cfg = run_config_from_mapping({k: v for k, v in run.config.items() if k not in ignore})
+    return cfg, str(run.scene_meta.get("source", "")).removeprefix("builtin:")
+
+
+def _stored(out_dir: str | Path, ignore: tuple[str, ...]) -> tuple[Any, RunConfig, str]:
     from hapctl.runs import load
 
     try:
@@ -195,10 +200,15 @@ def stored_run_config(out_dir: str | Path, ignore: tuple[str, ...] = ()) -> tupl
     except DataError as exc:
         raise ConfigError(f"cannot resume {out_dir}: {exc}") from exc
     try:
-        cfg = run_config_from_mapping({k: v for k, v in run.config.items() if k not in ignore})
+        return (run, *run_settings(run, ignore))
     except ConfigError as exc:
         raise ConfigError(f"cannot resume {out_dir}: its run.toml no longer reads: {exc}") from exc
-    return cfg, str(run.scene_meta.get("source", "")).removeprefix("builtin:")
+
+
+def stored_run_config(out_dir: str | Path, ignore: tuple[str, ...] = ()) -> tuple[RunConfig, str]:
+    """`run_settings` of the run in `out_dir`: what `--resume` continues when it is given no
+    other settings (ConfigError when the run cannot be read)."""
+    return _stored(out_dir, ignore)[1:]
 
 
 def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
@@ -207,9 +217,7 @@ def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
     settings than it was created with, beyond `RESUMABLE` and the tables or fields in `ignore`
     (a rig run's `sim` and `rig`), or, with `scene`, on another scene: other cells (heights,
     materials; the same cells under another path are the same scene)."""
-    from hapctl.runs import load
-
-    stored, _ = stored_run_config(out_dir, ignore)
+    run, stored, _ = _stored(out_dir, ignore)
     was, now = _leaves(stored.to_mapping()), _leaves(cfg.to_mapping())
 
     def kept(key: str) -> bool:
@@ -223,7 +231,6 @@ def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
                           f"{shown}{more} (resume with the run's own settings; "
                           "only the budgets and the consolidation may change)")
     if scene is not None:
-        run = load(out_dir)
         source = str(run.scene_meta.get("source", ""))
         same = all(k in run.scene and np.array_equal(run.scene[k], v)
                    for k, v in (("height_mm", scene.height_mm), ("material", scene.material)))
@@ -233,6 +240,17 @@ def check_resumable(out_dir: str | Path, cfg: RunConfig, scene: Any = None,
         if not same:
             raise ConfigError(f"cannot resume {out_dir}: its scene {source} has changed since "
                               "the run began")
+
+
+def scene_record(scene: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """What a simulated run stores of its scene (`RunStore.create`'s `scene`, `scene_meta`):
+    the cells' heights, materials and features, and the scene's name, grid and source."""
+    arrays = {"height_mm": scene.height_mm, "material": scene.material,
+              "features": scene.feature_map().salient(0.0)}
+    meta = {"name": scene.name, "cell_mm": scene.cell_mm, "origin_mm": list(scene.origin_mm),
+            "token_mm": list(scene.token_mm),
+            "workspace_mm": [float(v) for v in scene.workspace_mm], "source": str(scene.source)}
+    return arrays, meta
 
 
 def _limits(workspace: tuple[float, float, float, float], world_or_gantry: Any = None,
@@ -308,11 +326,7 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
     workspace = tuple(float(v) for v in scene.workspace_mm)
     cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace))
     fmap = scene.feature_map()
-    scene_arrays = {"height_mm": scene.height_mm, "material": scene.material,
-                    "features": fmap.salient(0.0)}
-    scene_meta = {"name": scene.name, "cell_mm": scene.cell_mm, "origin_mm": list(scene.origin_mm),
-                  "token_mm": list(scene.token_mm), "workspace_mm": list(workspace),
-                  "source": str(scene.source)}
+    scene_arrays, scene_meta = scene_record(scene)
     if resume:
         check_resumable(out_dir, cfg, scene)  # before the store is reopened (and repaired)
         store, last = RunStore.resume(out_dir)

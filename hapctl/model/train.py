@@ -151,7 +151,7 @@ def replay_weights(c: np.ndarray, cell_mm: float, power: float = -1.0) -> np.nda
     return w / w.sum()
 
 
-def online_draw_weights(n: int, first: int = 16) -> np.ndarray:
+def online_draw_weights(n: int, first: int) -> np.ndarray:
     """Each of `n` samples' share (in arrival order) of the batches an online trainer drew from
     them: with batches drawn uniformly from the samples held at each step, steps taken at an
     equal rate per sample added and none before `first` samples were held, sample i (1-based)

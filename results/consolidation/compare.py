@@ -16,14 +16,19 @@ import numpy as np
 HERE = Path(__file__).parent
 
 
-def main() -> None:
-    rows = {}
-    folder = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE
+def read_rows(folder: Path) -> dict[tuple[str, str, str, int], dict]:
+    """The JSON lines of `folder`/*.jsonl by (scene, protocol, strategy, seed)."""
+    out = {}
     for path in sorted(folder.glob("*.jsonl")):
         for line in path.read_text().splitlines():
             d = json.loads(line)
             protocol = "path" if "-path-" in d["run_id"] else "time"
-            rows[(d["scene"], protocol, d["strategy"], int(d["seed"]))] = d
+            out[(d["scene"], protocol, d["strategy"], int(d["seed"]))] = d
+    return out
+
+
+def main() -> None:
+    rows = read_rows(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE)
     print("| scene | protocol | active online -> consolidated (1e-4) | random online -> consolidated "
           "| active / random, online | consolidated | median online | median consolidated "
           "| active explained f (min) | active AUC (median) | final / first test MSE (max) |")

@@ -20,7 +20,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from hapctl.loop.run import run_config_from_mapping, run_sim
+from hapctl.loop.run import run_settings, run_sim
 from hapctl.runs import load
 
 
@@ -33,11 +33,10 @@ def consolidate(store: Path, out: Path, max_steps: int, learning_rate: float,
         shutil.rmtree(out)
     shutil.copytree(store, out, ignore=shutil.ignore_patterns(".lock", "report"))
     (out / "summary.json").unlink()
-    cfg = run_config_from_mapping(run.config)
+    cfg, scene = run_settings(run)
     cfg = replace(cfg, loop=replace(cfg.loop, consolidate_max_steps=max_steps,
                                     consolidate_learning_rate=learning_rate,
                                     consolidate_weighting=weighting))
-    scene = str(run.scene_meta["source"]).removeprefix("builtin:")
     s = run_sim(scene, cfg, out, resume=True, quiet=True)
     keep = ("scene", "strategy", "seed", "episodes", "test_mse", "test_cond_mse_features",
             "explained_features", "salience_auc", "online", "consolidated", "path_mm")

@@ -13,18 +13,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+from compare import read_rows  # this folder's (run as a script from the project's root)
 
 HERE = Path(__file__).parent
-
-
-def rows(folder: Path) -> dict[tuple[str, str, str, int], dict]:
-    out = {}
-    for path in sorted(folder.glob("*.jsonl")):
-        for line in path.read_text().splitlines():
-            d = json.loads(line)
-            protocol = "path" if "-path-" in d["run_id"] else "time"
-            out[(d["scene"], protocol, d["strategy"], int(d["seed"]))] = d
-    return out
 
 
 def capacity_rows() -> dict[tuple[str, str, str, int], dict]:
@@ -44,8 +35,18 @@ def capacity_rows() -> dict[tuple[str, str, str, int], dict]:
     return out
 
 
+def _mse(src, cell, strategy, seed, online=False):
+    """A run's feature-cell MSE: its final model's, or its online model's."""
+    d = src[(*cell, strategy, seed)]
+    return (d["online"] if online else d)["test_cond_mse_features"]
+
+
+def _fmt(v):
+    return ", ".join(f"{x:.3f}" for x in v)
+
+
 def main() -> None:
-    uniform, weighted = {**capacity_rows(), **rows(HERE)}, rows(HERE / "weighted")
+    uniform, weighted = {**capacity_rows(), **read_rows(HERE)}, read_rows(HERE / "weighted")
     print("| scene | protocol | seeds | online | uniform | weighted | median online | median uniform "
           "| median weighted | weighted active / best random (median) | best / best (median) |")
     print("|" + "---|" * 11)
@@ -55,23 +56,19 @@ def main() -> None:
         if not seeds:
             continue
 
-        def f(src, strategy, seed, online=False):
-            d = src[(scene, protocol, strategy, seed)]
-            return (d["online"] if online else d)["test_cond_mse_features"]
+        cell = (scene, protocol)
+        on = [_mse(uniform, cell, "active", s, True) / _mse(uniform, cell, "random", s, True) for s in seeds]
+        un = [_mse(uniform, cell, "active", s) / _mse(uniform, cell, "random", s) for s in seeds]
+        we = [_mse(weighted, cell, "active", s) / _mse(weighted, cell, "random", s) for s in seeds]
 
-        on = [f(uniform, "active", s, True) / f(uniform, "random", s, True) for s in seeds]
-        un = [f(uniform, "active", s) / f(uniform, "random", s) for s in seeds]
-        we = [f(weighted, "active", s) / f(weighted, "random", s) for s in seeds]
-        def lowest(strategy, seed):
-            return min(f(uniform, strategy, seed, True), f(uniform, strategy, seed), f(weighted, strategy, seed))
+        def lowest(strategy, seed, cell=cell):
+            return min(_mse(uniform, cell, strategy, seed, True), _mse(uniform, cell, strategy, seed),
+                       _mse(weighted, cell, strategy, seed))
 
-        best = [f(weighted, "active", s) / lowest("random", s) for s in seeds]
+        best = [_mse(weighted, cell, "active", s) / lowest("random", s) for s in seeds]
         both = [lowest("active", s) / lowest("random", s) for s in seeds]
 
-        def fmt(v):
-            return ", ".join(f"{x:.3f}" for x in v)
-
-        print(f"| {scene} | {protocol} | {','.join(map(str, seeds))} | {fmt(on)} | {fmt(un)} | {fmt(we)} "
+        print(f"| {scene} | {protocol} | {','.join(map(str, seeds))} | {_fmt(on)} | {_fmt(un)} | {_fmt(we)} "
               f"| {np.median(on):.3f} | {np.median(un):.3f} | **{np.median(we):.3f}** "
               f"| {np.median(best):.3f} | {np.median(both):.3f} |")
     print()

@@ -16,15 +16,15 @@ from hapctl.loop.run import RunConfig, check_resumable, stored_run_config
 
 def _started_run(out: Path, cfg: RunConfig, scene_name: str = "leaf") -> None:
     """A run directory as `run_sim` creates it, before its first episode."""
+    from hapctl.loop.run import scene_record
     from hapctl.runs import RunStore
     from sim.scenes import load_scene
 
     scene = load_scene(scene_name)
     cfg = _with_workspace(cfg, scene)
-    arrays = {"height_mm": scene.height_mm, "material": scene.material,
-              "features": scene.feature_map().salient(0.0)}
-    RunStore.create(out, cfg.to_mapping(), arrays, {"name": scene.name, "source": str(scene.source)},
-                    strategy=cfg.loop.strategy, seed=cfg.loop.seed, scene_name=scene.name).close()
+    arrays, meta = scene_record(scene)
+    RunStore.create(out, cfg.to_mapping(), arrays, meta, strategy=cfg.loop.strategy,
+                    seed=cfg.loop.seed, scene_name=scene.name).close()
 
 
 def _with_workspace(cfg: RunConfig, scene) -> RunConfig:
