@@ -13,6 +13,7 @@ ERGODIC: tuple[str, ...] = ("active", "epistemic", "information", "uniform")  # 
 SPREAD: tuple[str, ...] = ("epistemic", "information")  # plan on the spread over dropout masks
 TEST_NOISE: tuple[str, ...] = ("own", "run")  # the test pass's noise stream (`test_noise`)
 CONSOLIDATION_WEIGHTINGS: tuple[str, ...] = ("uniform", "online")  # `consolidate_weighting`
+CONSOLIDATION_STARTS: tuple[str, ...] = ("fresh", "online")  # `consolidate_start`
 TRAIN_FROM_SAMPLES = 16  # the loop's online trainer takes its first step once it holds this many
 
 
@@ -110,6 +111,12 @@ class LoopConfig:
     """How the consolidation weighs the run's samples: "uniform", every sample alike; "online",
     as the online trainer's batches drew them (each step from the samples held then, so the
     early samples far more often than the late; docs/science.md §31)."""
+    consolidate_start: str = "fresh"
+    """Where the consolidation starts: "fresh", a newly initialised model (seeded like the
+    run's); "online", the online model's final weights, fine-tuned (a fresh optimiser at
+    `consolidate_learning_rate`). The online model has trained on the held-out blocks too, so
+    with "online" their score favours stopping early; it is checked before the first step as
+    well, so the online model itself is kept when no step improves on it (docs/science.md §32)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -146,3 +153,5 @@ class LoopConfig:
               "must be in (0, 0.1]")
         check(self.consolidate_weighting in CONSOLIDATION_WEIGHTINGS, "loop.consolidate_weighting",
               "must be \"uniform\" or \"online\"")
+        check(self.consolidate_start in CONSOLIDATION_STARTS, "loop.consolidate_start",
+              "must be \"fresh\" or \"online\"")

@@ -520,7 +520,8 @@ class Explorer:
     def consolidate(self) -> dict[str, Any] | None:
         """The consolidation after the last episode (`[loop] consolidate_max_steps`; None when
         it is off or there are too few samples to hold any out): every sample the run trained on,
-        trained offline into a fresh model at `consolidate_learning_rate` until held-out
+        trained offline into a fresh model (or, with `consolidate_start = "online"`, into the
+        online model) at `consolidate_learning_rate` until held-out
         stretches of the path stop improving (`hapctl.loop.references.consolidate`), evaluated
         like an episode's model and saved in the store (`consolidated/`). Returns its metrics."""
         from hapctl.loop.references import consolidate, consolidation_config
@@ -536,11 +537,12 @@ class Explorer:
         self.progress.update(phase="consolidating")
         wall = time.perf_counter()
         lr = cfg.consolidate_learning_rate
+        start = trainer.model_copy() if cfg.consolidate_start == "online" else None
         model, steps = consolidate(consolidation_config(trainer.config, lr), x, c, cfg.seed,
-                                   cfg.consolidate_max_steps, cfg.consolidate_weighting)
+                                   cfg.consolidate_max_steps, cfg.consolidate_weighting, start)
         _, entropy = self.current_target(*self._recent_training([]), model=model)
         metrics = {"steps": steps, "max_steps": cfg.consolidate_max_steps, "learning_rate": lr,
-                   "weighting": cfg.consolidate_weighting,
+                   "weighting": cfg.consolidate_weighting, "start": cfg.consolidate_start,
                    "n_samples": len(x), **self.evaluate(entropy, model),
                    "wall_s": time.perf_counter() - wall}
         self.store.save_consolidated(checkpoint=model_checkpoint(model), entropy=entropy,

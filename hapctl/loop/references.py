@@ -117,12 +117,16 @@ def block_split(n: int, block: int = 200, every: int = 10, guard: int = 2
 
 def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int,
                          max_steps: int, check_every: int = 500, patience: int = 4,
-                         block: int = 200, weights: np.ndarray | None = None) -> tuple[Any, int]:
+                         block: int = 200, weights: np.ndarray | None = None,
+                         start: Any | None = None) -> tuple[Any, int]:
     """Train a fresh CVAE offline on (x, c), windows in time order, until the conditional MSE
     on held-out stretches of the path (`block_split` with blocks of `block` windows) stops
     improving (`patience` checks without a new best); returns the best model and its steps.
     With `weights` (one per window), batches are drawn with those probabilities and the
-    held-out MSE is their weighted mean: the objective weighs the windows so."""
+    held-out MSE is their weighted mean: the objective weighs the windows so. With `start` (a
+    CVAE of `model_config`'s architecture) the model starts from its weights instead, with a
+    fresh optimiser, and is scored before the first step too: `start` itself is returned (0
+    steps) when no step improves on it."""
     from hapctl.model import conditional_mse
     from hapctl.model.train import OnlineTrainer
 
@@ -132,19 +136,27 @@ def train_to_convergence(model_config: Any, x: np.ndarray, c: np.ndarray, seed: 
     if len(val) == 0:
         raise DataError(f"too few windows ({len(x)}) to hold any out for the ceiling")
     trainer = OnlineTrainer(model_config, seed=seed)
+    if start is not None:
+        trainer.start_from(start)
     trainer.add(x[fit], c[fit])
     if weights is not None:
         trainer.set_draw_weights(weights[fit])
     w_val = None if weights is None else weights[val] / weights[val].sum()
+
+    def held_out(m: Any) -> float:
+        if w_val is None:
+            return float(conditional_mse(m, x[val], c[val]))
+        per = np.asarray(conditional_mse(m, x[val], c[val], reduction="none"), dtype=np.float64)
+        return float(per @ w_val)
+
     best, best_state, best_steps, since = math.inf, None, 0, 0
+    if start is not None:
+        best_state = trainer.model_copy()
+        best = held_out(best_state)
     while trainer.steps < max_steps and since < patience:
         trainer.train_steps(min(check_every, max_steps - trainer.steps))  # never past max_steps
         m = trainer.model_copy()
-        if w_val is None:
-            score = float(conditional_mse(m, x[val], c[val]))
-        else:
-            per = np.asarray(conditional_mse(m, x[val], c[val], reduction="none"), dtype=np.float64)
-            score = float(per @ w_val)
+        score = held_out(m)
         if score < best * (1 - 1e-3):
             best, best_state, best_steps, since = score, m, trainer.steps, 0
         else:
@@ -167,13 +179,15 @@ def consolidation_config(model_config: Any, learning_rate: float) -> Any:
 
 
 def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_steps: int,
-                weighting: str = "uniform") -> tuple[Any, int]:
+                weighting: str = "uniform", start: Any | None = None) -> tuple[Any, int]:
     """A run's own samples (x, c, windows in time order) trained into a fresh model until it
     converges: `train_to_convergence` with held-out blocks of `consolidation_block` windows.
     The loop's consolidation after its last episode (`[loop] consolidate_max_steps`) and
     `hapctl diagnose --converged` train by this one rule. `weighting` "uniform" weighs every
     window alike; "online" as the online trainer's draws weighed them
-    (`hapctl.model.train.online_draw_weights`: the early windows far more than the late)."""
+    (`hapctl.model.train.online_draw_weights`: the early windows far more than the late).
+    `start`: a model to fine-tune instead of a fresh one (`[loop] consolidate_start = "online"`,
+    the online model)."""
     from hapctl.loop.config import CONSOLIDATION_WEIGHTINGS, TRAIN_FROM_SAMPLES
     from hapctl.model.train import online_draw_weights
 
@@ -182,7 +196,7 @@ def consolidate(model_config: Any, x: np.ndarray, c: np.ndarray, seed: int, max_
                         f"(one of {', '.join(CONSOLIDATION_WEIGHTINGS)})")
     weights = online_draw_weights(len(x), TRAIN_FROM_SAMPLES) if weighting == "online" else None
     return train_to_convergence(model_config, x, c, seed, max_steps, block=consolidation_block(len(x)),
-                                weights=weights)
+                                weights=weights, start=start)
 
 
 def compute_levels(test: TestSet, repeat: TestSet, dense: TestSet | None, normalise: Any,

@@ -168,7 +168,7 @@ def with_loop_overrides(cfg: RunConfig, **loop_overrides: Any) -> RunConfig:
 
 
 RESUMABLE = ("loop.budget_mm", "loop.budget_s", "loop.consolidate_max_steps",
-             "loop.consolidate_learning_rate", "loop.consolidate_weighting")
+             "loop.consolidate_learning_rate", "loop.consolidate_weighting", "loop.consolidate_start")
 """The settings a resumed run may change: its budgets (to extend it) and what happens after
 its last episode. Anything else would continue the run under other rules than it began."""
 

@@ -215,6 +215,22 @@ class OnlineTrainer:
         return torch.optim.Adam(self.model.parameters(), lr=self.config.learning_rate,
                                 weight_decay=self.config.weight_decay, fused=True)
 
+    def start_from(self, model: CVAE) -> None:
+        """Take `model`'s weights (a CVAE of this trainer's architecture) as the weights to
+        train, with the optimiser and the moving average started afresh: a fine-tune from
+        another model (the consolidation's `consolidate_start = "online"`). CheckpointError
+        when `model` is of another architecture."""
+        diffs = _architecture_mismatch(to_mapping(model.config), self.config)
+        if diffs:
+            raise CheckpointError("the model to start from is of another architecture: " + "; ".join(diffs))
+        with self._train_lock, self._step_lock:
+            _load_weights(self.model, model.state_dict(), "the model to start from")
+            self.model.train()
+            if self._ema is not None:
+                self._ema = self._make_average()
+            self.optimizer = self._make_optimizer()
+            self._good = self._snapshot()
+
     # ------------------------------------------------------------------ data
     def add(self, x: np.ndarray, c: np.ndarray) -> int:
         """Append samples: `x` (N, 57) in [0, 1], `c` (N, 2) positions in mm. Thread-safe.

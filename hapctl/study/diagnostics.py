@@ -418,7 +418,8 @@ def converged_test(path: str | Path, max_steps: int = 20_000,
     online_f, online_all = _scores(online, tare, ts)
     conv_f, conv_all = _scores(model, tare, ts)
     return {"reported": float(run.episodes[-1].metrics.get("test_cond_mse_features", math.nan)),
-            "samples": len(x), "converged_steps": steps,
+            "samples": len(x), "converged_steps": steps, "max_steps": max_steps,
+            "model_changes": dict(model_changes or {}),
             "feature_mse_online": online_f, "feature_mse_converged": conv_f,
             "test_mse_online": online_all, "test_mse_converged": conv_all}
 
@@ -472,9 +473,11 @@ def crossed_study(out: str | Path, axis: str = "y", default_arm: str | None = No
 def converged_study(out: str | Path, max_steps: int = 20_000, default_arm: str | None = None,
                     model_changes: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
     """`converged_test` for every run of a study, per scene, protocol and arm (medians over
-    seeds, the default arm's figures over the arm's: `ratio_online`, `ratio_converged`)."""
-    return _per_arm(out, lambda run: converged_test(run, max_steps, model_changes),
+    seeds, the default arm's figures over the arm's: `ratio_online`, `ratio_converged`), each
+    row with the `max_steps` and `model_changes` its offline models were trained with."""
+    rows = _per_arm(out, lambda run: converged_test(run, max_steps, model_changes),
                     ("feature_mse_online", "feature_mse_converged"), "feature_mse_online", default_arm)
+    return [{**r, "max_steps": max_steps, "model_changes": dict(model_changes or {})} for r in rows]
 
 
 def json_default_arm(out: Path) -> str:

@@ -8,7 +8,7 @@ The exploration is the stored one; tests/loop/test_consolidate.py checks that a 
 consolidation gives the figures of one run in the loop. One JSON line per run on stdout:
 
     python results/consolidation/consolidate.py STUDY OUT [--max-steps 40000]
-        [--learning-rate 3e-4] [--weighting uniform|online] [RUN_ID ...]
+        [--learning-rate 3e-4] [--weighting uniform|online] [--start fresh|online] [RUN_ID ...]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from hapctl.runs import load
 
 
 def consolidate(store: Path, out: Path, max_steps: int, learning_rate: float,
-                weighting: str = "uniform") -> dict:
+                weighting: str = "uniform", start: str = "fresh") -> dict:
     run = load(store)
     if not run.complete:
         raise SystemExit(f"{store}: not a finished run")
@@ -36,7 +36,7 @@ def consolidate(store: Path, out: Path, max_steps: int, learning_rate: float,
     cfg, scene = run_settings(run)
     cfg = replace(cfg, loop=replace(cfg.loop, consolidate_max_steps=max_steps,
                                     consolidate_learning_rate=learning_rate,
-                                    consolidate_weighting=weighting))
+                                    consolidate_weighting=weighting, consolidate_start=start))
     s = run_sim(scene, cfg, out, resume=True, quiet=True)
     keep = ("scene", "strategy", "seed", "episodes", "test_mse", "test_cond_mse_features",
             "explained_features", "salience_auc", "online", "consolidated", "path_mm")
@@ -52,11 +52,12 @@ def main() -> None:
     ap.add_argument("--max-steps", type=int, default=40_000)
     ap.add_argument("--learning-rate", type=float, default=3e-4)
     ap.add_argument("--weighting", choices=("uniform", "online"), default="uniform")
+    ap.add_argument("--start", choices=("fresh", "online"), default="fresh")
     a = ap.parse_intermixed_args()
     ids = a.runs or sorted(p.name for p in (a.study / "runs").iterdir() if (p / "store").is_dir())
     for rid in ids:
         row = consolidate(a.study / "runs" / rid / "store", a.out / "runs" / rid / "store", a.max_steps,
-                          a.learning_rate, a.weighting)
+                          a.learning_rate, a.weighting, a.start)
         print(json.dumps({"run_id": rid, **row}), flush=True)
         print(f"{rid}: online {row['online']['test_cond_mse_features'] * 1e4:.4f}, consolidated "
               f"{row['test_cond_mse_features'] * 1e4:.4f} x 1e-4 ({row['consolidated']['steps']} steps)",

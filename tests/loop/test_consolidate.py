@@ -94,6 +94,7 @@ def test_diagnose_converged_trains_the_same_model_from_the_stored_samples(consol
     m = _consolidated(out)
     d = converged_test(out, max_steps=STEPS, model_changes={"learning_rate": 3e-4})
     assert d["samples"] == m["n_samples"] and d["converged_steps"] == m["steps"]
+    assert d["model_changes"] == {"learning_rate": 3e-4} and d["max_steps"] == STEPS  # what it trained
     assert d["feature_mse_converged"] == pytest.approx(m["test_cond_mse_features"], rel=1e-6)
     assert d["test_mse_converged"] == pytest.approx(m["test_cond_mse"], rel=1e-6)
 
@@ -135,6 +136,29 @@ def test_a_consolidation_weighted_as_the_online_draws_is_another_model(consolida
     assert weighted["test_cond_mse"] != pytest.approx(uniform["test_cond_mse"], rel=1e-4)
 
 
+@pytest.mark.slow  # a second consolidation, as the weighted one above
+def test_a_consolidation_from_the_online_model_records_it_and_is_another_model(consolidated_run, tmp_path,
+                                                                                monkeypatch, loop_cache) -> None:
+    """`consolidate_start = "online"` fine-tunes the online model on the same samples: the
+    metrics say so, the model is neither the fresh consolidation's nor (when it took steps) the
+    online one, and with no step it is the online model itself."""
+    from dataclasses import replace
+
+    cfg, run, _ = consolidated_run
+    monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
+    online = replace(cfg, loop=replace(cfg.loop, consolidate_start="online"))
+    out, fresh, again = _reconsolidated(run, tmp_path, online)
+    tuned = _consolidated(out)
+    assert fresh["start"] == "fresh" and tuned["start"] == "online"
+    assert tuned["n_samples"] == fresh["n_samples"] and 0 <= tuned["steps"] <= STEPS
+    assert tuned["test_cond_mse"] != pytest.approx(fresh["test_cond_mse"], rel=1e-4)
+    last = again["online"]["test_cond_mse"]
+    if tuned["steps"] == 0:
+        assert tuned["test_cond_mse"] == pytest.approx(last, rel=1e-6)
+    else:
+        assert tuned["test_cond_mse"] != pytest.approx(last, rel=1e-4)
+
+
 def test_the_consolidation_refuses_an_unknown_weighting_and_misfit_weights() -> None:
     from hapctl.errors import DataError
     from hapctl.loop.references import consolidate, train_to_convergence
@@ -145,6 +169,63 @@ def test_the_consolidation_refuses_an_unknown_weighting_and_misfit_weights() -> 
         consolidate(ModelConfig(), x, c, seed=0, max_steps=10, weighting="late")
     with pytest.raises(DataError, match="399"):
         train_to_convergence(ModelConfig(), x, c, seed=0, max_steps=10, weights=np.ones(399))
+
+
+def _smooth_field(n: int = 2000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Windows of a smooth field with noise, at random positions over the scene (x in [0, 1])."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(0.0, 145.0, (n, 2))
+    k = np.arange(57)
+    x = 0.5 + 0.2 * np.sin(c[:, :1] / 9.0 + k) * np.cos(c[:, 1:] / 13.0 - 0.5 * k)
+    return (x + 0.02 * rng.standard_normal(x.shape)).astype(np.float32), c
+
+
+def test_a_consolidation_from_a_model_starts_at_its_weights_and_ends_no_worse_on_the_held_out_blocks() -> None:
+    """`start` (`consolidate_start = "online"`): with no steps the start model comes back as it
+    was; trained on, the result scores no worse than the start on the held-out blocks (it is
+    scored before the first step), and here, from a model 300 steps in, better."""
+    import torch
+
+    from hapctl.loop.references import block_split, train_to_convergence
+    from hapctl.model import conditional_mse
+    from hapctl.model.config import ModelConfig
+    from hapctl.model.train import OnlineTrainer
+
+    cfg = ModelConfig(first_width=64, depth=2, batch_size=64)  # small: the rule, not the model
+    x, c = _smooth_field()
+    early = OnlineTrainer(cfg, seed=3)
+    early.add(x, c)
+    early.train_steps(300)
+    start = early.model_copy()
+    kept, steps = train_to_convergence(cfg, x, c, seed=0, max_steps=0, block=50, start=start)
+    assert steps == 0
+    assert all(torch.equal(a, b) for a, b in zip(kept.state_dict().values(),
+                                                 start.state_dict().values(), strict=True))
+    tuned, steps = train_to_convergence(cfg, x, c, seed=0, max_steps=1000, block=50, start=start)
+    _, val = block_split(len(x), 50)
+    before = float(conditional_mse(start, x[val], c[val]))
+    after = float(conditional_mse(tuned, x[val], c[val]))
+    assert steps > 0 and after < 0.95 * before, (steps, before, after)
+    # batches of 20 windows only (their draw weight; the held-out blocks keep equal weights)
+    # spoil the fit everywhere else: the start, scored before the first step, is kept
+    few = np.full(len(x), 1e-9)
+    few[:20] = 1.0
+    kept, steps = train_to_convergence(cfg, x, c, seed=0, max_steps=1000, block=50, start=start,
+                                       weights=few)
+    assert steps == 0 and float(conditional_mse(kept, x[val], c[val])) == pytest.approx(before, rel=1e-6)
+
+
+def test_a_consolidation_refuses_a_start_of_another_architecture() -> None:
+    from dataclasses import replace
+
+    from hapctl.errors import CheckpointError
+    from hapctl.loop.references import consolidate
+    from hapctl.model.config import ModelConfig
+    from hapctl.model.cvae import CVAE
+
+    x, c = _smooth_field(400)
+    with pytest.raises(CheckpointError, match=r"another architecture.*depth"):
+        consolidate(ModelConfig(), x, c, seed=0, max_steps=10, start=CVAE(replace(ModelConfig(), depth=3)))
 
 
 def test_a_consolidation_that_does_not_follow_the_last_episode_is_ignored(consolidated_run,
@@ -160,7 +241,8 @@ def test_a_consolidation_that_does_not_follow_the_last_episode_is_ignored(consol
 
 @pytest.mark.parametrize("line, needle", [("consolidate_max_steps = -1", "loop.consolidate_max_steps"),
                                           ("consolidate_learning_rate = 0", "loop.consolidate_learning_rate"),
-                                          ('consolidate_weighting = "late"', "loop.consolidate_weighting")])
+                                          ('consolidate_weighting = "late"', "loop.consolidate_weighting"),
+                                          ('consolidate_start = "late"', "loop.consolidate_start")])
 def test_a_bad_consolidation_setting_is_named(line, needle, tmp_path, capsys) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(f"[loop]\n{line}\n")
