@@ -1,9 +1,12 @@
 """A diagnostic of the consolidation (docs/science.md §30): a fresh model trained on a stored
 run's samples as the consolidation trains it (3e-4, the held-out blocks of its path), scored on
 the run's test set every `--every` steps. Shows where the held-out blocks stop it against the
-best the test set would pick (an oracle stop) and against the run's online model.
+best the test set would pick (an oracle stop) and against the run's online model. With
+`--start online` the model starts from the run's online model, as `[loop] consolidate_start =
+"online"` does (§32), and is scored before the first step too.
 
     python results/consolidation/trajectory.py RUN [--steps 20000] [--every 500] [--lr 3e-4]
+        [--start fresh|online]
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--every", type=int, default=500)
     ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--start", choices=("fresh", "online"), default="fresh")
     a = ap.parse_args()
     run, scene, cfg, online, tare = load_sim_run(a.run)
     lc = cfg.loop
@@ -39,14 +43,20 @@ def main() -> None:
                      noise_seed=stored_noise_stream(run.config))
     fit, val = block_split(len(x), consolidation_block(len(x)))  # as references.consolidate
     trainer = OnlineTrainer(mc, seed=lc.seed)
+    if a.start == "online":
+        trainer.start_from(online)
     trainer.add(x[fit], c[fit])
-    rows = []
+
+    def row():
+        m = trainer.model_copy()
+        return {"steps": trainer.steps, "held_out": float(conditional_mse(m, x[val], c[val])),
+                "feature_mse": feature_mse(m, tare, ts)}
+
+    rows = [row()] if a.start == "online" else []
     while trainer.steps < a.steps:
         trainer.train_steps(a.every)
-        m = trainer.model_copy()
-        rows.append({"steps": trainer.steps, "held_out": float(conditional_mse(m, x[val], c[val])),
-                     "feature_mse": feature_mse(m, tare, ts)})
-    print(json.dumps({"run": str(a.run), "online_feature_mse": feature_mse(online, tare, ts),
+        rows.append(row())
+    print(json.dumps({"run": str(a.run), "start": a.start, "online_feature_mse": feature_mse(online, tare, ts),
                       "trajectory": rows}))
 
 
