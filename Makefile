@@ -17,9 +17,11 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/hapctl demo
 
-# Lint, type checks and every test but the thorough cases marked slow (6-9 min on 2 cores: CONVENTIONS.md).
+# Lint, type checks and every test but the thorough cases marked slow, on two workers
+# (pytest-xdist; a module's tests share one worker, so its fixtures run once; 5 min on 2 cores:
+# CONVENTIONS.md). A plain `pytest` runs them one at a time.
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not slow"
 
 # The thorough cases (notebooks, virtual-rig runs, studies on Ray, crash loops; 9-14 min).
 # CI runs them after `make test`.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -30,8 +31,14 @@ steps_per_data_s = 10.0
 
 @pytest.fixture(scope="session")
 def loop_cache(tmp_path_factory) -> Path:
-    """One test-set cache for the whole session."""
-    return tmp_path_factory.mktemp("hapctl-cache")
+    """One test-set cache for the whole session, shared by pytest-xdist's workers (`make test`
+    runs two): the cache writes each file under a temporary name and renames it into place, so
+    two workers that build the same test set at once leave one whole file."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return tmp_path_factory.mktemp("hapctl-cache")
+    shared = tmp_path_factory.getbasetemp().parent / "hapctl-cache"  # the workers' common folder
+    shared.mkdir(exist_ok=True)
+    return shared
 
 
 @pytest.fixture
