@@ -99,9 +99,13 @@ def test_diagnose_converged_trains_the_same_model_from_the_stored_samples(consol
     assert d["test_mse_converged"] == pytest.approx(m["test_cond_mse"], rel=1e-6)
 
 
-def _reconsolidated(run: Path, tmp_path: Path, cfg) -> tuple[Path, dict, dict]:
+def _reconsolidated(run: Path, tmp_path: Path, cfg, **loop_changes) -> tuple[Path, dict, dict]:
     """A copy of `run` as killed while consolidating (no `consolidated/`, no summary), resumed
-    with `cfg`: (the copy, the first consolidation's metrics, the resumed run's summary)."""
+    with `cfg` and those `[loop]` changes: (the copy, the first consolidation's metrics, the
+    resumed run's summary)."""
+    from dataclasses import replace
+
+    cfg = replace(cfg, loop=replace(cfg.loop, **loop_changes))
     out = _copy(run, tmp_path)
     first = _consolidated(out)
     shutil.rmtree(out / "consolidated")
@@ -124,12 +128,9 @@ def test_a_consolidation_weighted_as_the_online_draws_is_another_model(consolida
                                                                        monkeypatch, loop_cache) -> None:
     """`consolidate_weighting = "online"` trains on the same samples, drawn as the online
     trainer drew them: the metrics say so, and the model is not the uniform one."""
-    from dataclasses import replace
-
     cfg, run, _ = consolidated_run
     monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
-    online = replace(cfg, loop=replace(cfg.loop, consolidate_weighting="online"))
-    out, uniform, _ = _reconsolidated(run, tmp_path, online)
+    out, uniform, _ = _reconsolidated(run, tmp_path, cfg, consolidate_weighting="online")
     weighted = _consolidated(out)
     assert uniform["weighting"] == "uniform" and weighted["weighting"] == "online"
     assert weighted["n_samples"] == uniform["n_samples"] and 0 < weighted["steps"] <= STEPS
@@ -142,12 +143,9 @@ def test_a_consolidation_from_the_online_model_records_it_and_is_another_model(c
     """`consolidate_start = "online"` fine-tunes the online model on the same samples: the
     metrics say so, the model is neither the fresh consolidation's nor (when it took steps) the
     online one, and with no step it is the online model itself."""
-    from dataclasses import replace
-
     cfg, run, _ = consolidated_run
     monkeypatch.setenv("HAPCTL_CACHE", str(loop_cache))
-    online = replace(cfg, loop=replace(cfg.loop, consolidate_start="online"))
-    out, fresh, again = _reconsolidated(run, tmp_path, online)
+    out, fresh, again = _reconsolidated(run, tmp_path, cfg, consolidate_start="online")
     tuned = _consolidated(out)
     assert fresh["start"] == "fresh" and tuned["start"] == "online"
     assert tuned["n_samples"] == fresh["n_samples"] and 0 <= tuned["steps"] <= STEPS
