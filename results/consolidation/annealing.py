@@ -13,16 +13,21 @@ HERE = Path(__file__).parent
 
 
 def main() -> None:
-    runs = {p.stem: json.loads(p.read_text()) for p in sorted((HERE / "warm" / "trajectory").glob("*.json"))}
-    seeds = sorted({name.rsplit("-", 1)[1] for name in runs})
-    for scene in sorted({name.split("-active-")[0] for name in runs if "-active-" in name}):
-        print(f"{scene}: feature-cell MSE (1e-4) by steps of the fine-tune, and active / random")
-        steps = [r["steps"] for r in runs[f"{scene}-active-path-{seeds[0]}"]["trajectory"]]
+    runs = {}  # (scene, protocol, strategy, seed) -> trajectory; files SCENE-STRATEGY-PROTOCOL-SEED.json
+    for p in sorted((HERE / "warm" / "trajectory").glob("*.json")):
+        scene, strategy, protocol, seed = p.stem.rsplit("-", 3)
+        runs[(scene, protocol, strategy, seed)] = json.loads(p.read_text())["trajectory"]
+    for scene, protocol in sorted({k[:2] for k in runs}):
+        seeds = sorted(k[3] for k in runs if k[:3] == (scene, protocol, "active")
+                       and (scene, protocol, "random", k[3]) in runs)
+        if not seeds:
+            continue
+        print(f"{scene}, {protocol}: feature-cell MSE (1e-4) by steps of the fine-tune, and active / random")
+        steps = [r["steps"] for r in runs[(scene, protocol, "active", seeds[0])]]
         print("| seed | strategy | " + " | ".join(str(s) for s in steps) + " | lowest |")
         print("|" + "---|" * (len(steps) + 3))
         for seed in seeds:
-            a = runs[f"{scene}-active-path-{seed}"]["trajectory"]
-            r = runs[f"{scene}-random-path-{seed}"]["trajectory"]
+            a, r = runs[(scene, protocol, "active", seed)], runs[(scene, protocol, "random", seed)]
             for name, t in (("active", a), ("random", r)):
                 v = [1e4 * x["feature_mse"] for x in t]
                 print(f"| {seed} | {name} | " + " | ".join(f"{x:.3f}" for x in v) + f" | {min(v):.3f} |")
