@@ -263,7 +263,7 @@ def by_arm(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def load_sim_run(path: str | Path) -> tuple[Any, Any, Any, Any, Any]:
     """(run, scene, run config, final model, final tare) of a simulated run stored at `path`."""
-    from hapctl.loop.run import run_config_from_mapping
+    from hapctl.loop.run import run_settings
     from hapctl.loop.tare import Tare
     from hapctl.runs import load
     from sim.scenes import load_scene
@@ -272,13 +272,13 @@ def load_sim_run(path: str | Path) -> tuple[Any, Any, Any, Any, Any]:
     run = load(p / "store" if (p / "store" / "run.toml").is_file() else p)
     if not run.episodes or run.episodes[-1].checkpoint is None:
         raise DataError(f"{p}: no episode with a model checkpoint")
-    source = str(run.scene_meta.get("source", ""))
-    if not source:
+    cfg, scene = run_settings(run)
+    if not scene:
         raise DataError(f"{p}: the run does not name its scene's source")
     last = run.episodes[-1]
     model = model_from_checkpoint(last.checkpoint or b"", f"{p} episode {last.index}")
     tare = Tare.from_mapping(last.alignment["tare"])
-    return run, load_scene(source.removeprefix("builtin:")), run_config_from_mapping(run.config), model, tare
+    return run, load_scene(scene), cfg, model, tare
 
 
 TRUTH_COLUMNS = ("seq", "t_sim_s", "x_mm", "y_mm", "force_n")  # sim.serve.TRUTH_HEADER

@@ -37,7 +37,7 @@ from hapctl.loop.references import (
     reference_passes,
     train_to_convergence,
 )
-from hapctl.loop.run import run_config_from_mapping
+from hapctl.loop.run import run_settings
 from hapctl.loop.tare import Tare
 from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model import conditional_mse
@@ -70,9 +70,8 @@ def run_context(path: Path, model_json: str) -> tuple[Any, Any, Any, Any]:
     """A run's store, its scene, its configuration, and its `[model]` with the JSON's fields
     changed."""
     run = load(path)
-    scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
-    cfg = run_config_from_mapping(run.config)
-    return run, scene, cfg, changed_model(cfg.model, json.loads(model_json))
+    cfg, scene = run_settings(run)
+    return run, load_scene(scene), cfg, changed_model(cfg.model, json.loads(model_json))
 
 
 def main() -> None:

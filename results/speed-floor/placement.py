@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hapctl.loop.run import run_config_from_mapping
+from hapctl.loop.run import run_settings
 from hapctl.loop.testset import cached_sim_testset, stored_noise_stream
 from hapctl.runs import load
 from sim.scenes import load_scene
@@ -27,8 +27,8 @@ RADIUS_MM = 2.0
 
 def placement(store: Path) -> dict:
     run = load(store)
-    scene = load_scene(str(run.scene_meta["source"]).removeprefix("builtin:"))
-    cfg = run_config_from_mapping(run.config)
+    cfg, name = run_settings(run)
+    scene = load_scene(name)
     lc = cfg.loop
     s = run.samples()
     usable = s["usable"] if "usable" in s else s["flags"] == 0
