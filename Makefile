@@ -23,8 +23,8 @@ demo: $(STAMP)
 test: $(STAMP) lint
 	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not slow"
 
-# The thorough cases (notebooks, virtual-rig runs, studies on Ray, crash loops; 9-14 min).
-# CI runs them after `make test`.
+# The thorough cases (notebooks, virtual-rig runs, studies on Ray, crash loops; 9-14 min), one
+# at a time: the virtual-rig runs keep real time (CONVENTIONS.md). CI runs them after `make test`.
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
