@@ -152,6 +152,6 @@ class LoopConfig:
         check(0 < self.consolidate_learning_rate <= 0.1, "loop.consolidate_learning_rate",
               "must be in (0, 0.1]")
         check(self.consolidate_weighting in CONSOLIDATION_WEIGHTINGS, "loop.consolidate_weighting",
-              "must be \"uniform\" or \"online\"")
+              f"must be one of {', '.join(CONSOLIDATION_WEIGHTINGS)}")
         check(self.consolidate_start in CONSOLIDATION_STARTS, "loop.consolidate_start",
-              "must be \"fresh\" or \"online\"")
+              f"must be one of {', '.join(CONSOLIDATION_STARTS)}")

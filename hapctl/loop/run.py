@@ -326,11 +326,11 @@ def run_sim(scene_spec: str | Path, cfg: RunConfig, out_dir: str | Path, *, resu
     workspace = tuple(float(v) for v in scene.workspace_mm)
     cfg = replace(cfg, model=replace(cfg.model, workspace_mm=workspace))
     fmap = scene.feature_map()
-    scene_arrays, scene_meta = scene_record(scene)
     if resume:
         check_resumable(out_dir, cfg, scene)  # before the store is reopened (and repaired)
         store, last = RunStore.resume(out_dir)
     else:
+        scene_arrays, scene_meta = scene_record(scene)
         store = RunStore.create(out_dir, cfg.to_mapping(), scene_arrays, scene_meta,
                                 overwrite=overwrite, strategy=lc.strategy, seed=lc.seed,
                                 scene_name=scene.name)

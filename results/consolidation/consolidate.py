@@ -20,6 +20,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from hapctl.loop.config import CONSOLIDATION_STARTS, CONSOLIDATION_WEIGHTINGS
 from hapctl.loop.run import run_settings, run_sim
 from hapctl.runs import load
 
@@ -51,8 +52,8 @@ def main() -> None:
     ap.add_argument("runs", nargs="*", help="run ids (default: every run of the study)")
     ap.add_argument("--max-steps", type=int, default=40_000)
     ap.add_argument("--learning-rate", type=float, default=3e-4)
-    ap.add_argument("--weighting", choices=("uniform", "online"), default="uniform")
-    ap.add_argument("--start", choices=("fresh", "online"), default="fresh")
+    ap.add_argument("--weighting", choices=CONSOLIDATION_WEIGHTINGS, default="uniform")
+    ap.add_argument("--start", choices=CONSOLIDATION_STARTS, default="fresh")
     a = ap.parse_intermixed_args()
     ids = a.runs or sorted(p.name for p in (a.study / "runs").iterdir() if (p / "store").is_dir())
     for rid in ids:

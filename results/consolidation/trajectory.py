@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hapctl.loop.config import CONSOLIDATION_STARTS
 from hapctl.loop.references import block_split, consolidation_block, consolidation_config
 from hapctl.loop.testset import sim_testset, stored_noise_stream
 from hapctl.model import conditional_mse
@@ -30,7 +31,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--every", type=int, default=500)
     ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--start", choices=("fresh", "online"), default="fresh")
+    ap.add_argument("--start", choices=CONSOLIDATION_STARTS, default="fresh")
     a = ap.parse_args()
     run, scene, cfg, online, tare = load_sim_run(a.run)
     lc = cfg.loop
