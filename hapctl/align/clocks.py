@@ -15,6 +15,10 @@
   quantile of receive - b * device, and b minimises the pinball loss (convex, found by bounded
   scalar minimisation). Late deliveries (USB stalls, bursts) do not move it; a few early outliers
   cannot either, unlike a minimum.
+- Camera clock (`AlignConfig.camera_time = "device"`): the same fit to the tags' exposure stamps
+  and arrival times (`camera_quantile`). A tag's arrival is then read off the line at its stamp
+  (`ClockEstimates.tag_arrivals`): the arrival it would have had without the host's delivery
+  delays. The camera latency is the delay from exposure to that undelayed arrival.
 
 A latency that cannot be estimated (too little motion, a weak or boundary peak, a missing stream)
 falls back to the nominal value of AlignConfig, and the reason is listed in `warnings`.
@@ -50,6 +54,12 @@ class ClockEstimates:
     tactile_source: str = "none"  # "fit" | "none"
     tactile_delay_median_s: float = math.nan  # median receive delay above the fitted line
     tactile_frames: int = 0
+    camera_offset_s: float = math.nan  # camera stamp minus undelayed arrival at camera_ref_host_s
+    camera_drift_ppm: float = math.nan  # camera clock rate minus host rate (ppm)
+    camera_ref_host_s: float = 0.0
+    camera_clock_source: str = "none"  # "fit" | "none"
+    camera_delay_median_s: float = math.nan  # median arrival delay above the fitted line
+    camera_frames: int = 0  # tags the camera clock was fitted to
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @staticmethod
@@ -69,9 +79,24 @@ class ClockEstimates:
         """Host time at which a BioTac sample stamped `t_device_s` was taken."""
         if not math.isfinite(self.tactile_offset_s) or not math.isfinite(self.tactile_drift_ppm):
             raise DataError("no BioTac clock estimate: estimate_clocks needs tactile frames")
-        d = 1e-6 * self.tactile_drift_ppm
-        td = np.asarray(t_device_s, dtype=float)
-        return (td - self.tactile_offset_s + d * self.tactile_ref_host_s) / (1.0 + d)
+        return _device_to_host(t_device_s, self.tactile_offset_s, self.tactile_drift_ppm,
+                               self.tactile_ref_host_s)
+
+    @property
+    def has_camera_clock(self) -> bool:
+        return (self.camera_clock_source == "fit" and math.isfinite(self.camera_offset_s)
+                and math.isfinite(self.camera_drift_ppm))
+
+    def tag_arrivals(self, tags: streams.TagColumns) -> np.ndarray:
+        """The tags' host arrival times without the host's delivery delays: read off the camera
+        clock's line at their stamps. Tags without a stamp, and all tags while there is no camera
+        clock, keep their arrival times."""
+        if not self.has_camera_clock:
+            return tags.t_host_s
+        stamped = np.isfinite(tags.t_device_s)
+        return np.where(stamped, _device_to_host(np.where(stamped, tags.t_device_s, 0.0),
+                                                 self.camera_offset_s, self.camera_drift_ppm,
+                                                 self.camera_ref_host_s), tags.t_host_s)
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -91,6 +116,12 @@ class ClockEstimates:
             if v is None:  # JSON null for nan
                 kw[k] = math.nan
         return ClockEstimates(**kw)
+
+
+def _device_to_host(t_device_s: Any, offset_s: float, drift_ppm: float, ref_host_s: float) -> np.ndarray:
+    """Invert device = host + offset + drift * (host - ref)."""
+    d = 1e-6 * drift_ppm
+    return (np.asarray(t_device_s, dtype=float) - offset_s + d * ref_host_s) / (1.0 + d)
 
 
 # ------------------------------------------------------------------------------------------
@@ -185,21 +216,22 @@ class ClockFit:
 
 def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: float = 0.05,
                      max_drift_ppm: float = 2000.0, min_delay_s: float = 0.0,
-                     fit_drift: bool = True) -> ClockFit:
+                     fit_drift: bool = True, device: str = "tactile") -> ClockFit:
     """Fit host = a + b * device as the `quantile` line of the receive times (see module doc);
-    with `fit_drift` False, b = 1 (the offset alone, for a stretch too short to tell a drift)."""
+    with `fit_drift` False, b = 1 (the offset alone, for a stretch too short to tell a drift).
+    `device` names the clock in the errors."""
     from scipy.optimize import minimize_scalar
 
     d = np.asarray(t_device_s, dtype=float)
     r = np.asarray(t_host_s, dtype=float)
     if len(d) < 10:
-        raise DataError(f"need at least 10 tactile frames to fit the device clock, got {len(d)}")
+        raise DataError(f"need at least 10 {device} frames to fit the device clock, got {len(d)}")
     d_mean = float(d.mean())
     r_mean = float(r.mean())
     dc = d - d_mean
     rc = r - r_mean
     if float(dc.max() - dc.min()) <= 0:
-        raise DataError("tactile device time stamps are all equal")
+        raise DataError(f"{device} device time stamps are all equal")
 
     def pinball(b: float) -> float:
         e = rc - b * dc
@@ -216,7 +248,7 @@ def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: flo
         b = float(res.x)
     if abs(1.0 / b - 1.0) > 0.99 * m:
         raise DataError(
-            f"tactile clock drift is beyond {max_drift_ppm:g} ppm: device stamps and receive "
+            f"{device} clock drift is beyond {max_drift_ppm:g} ppm: device stamps and receive "
             "times do not fit one clock (wrong units, or a jump)"
         )
     e = rc - b * dc
@@ -230,6 +262,47 @@ def fit_device_clock(t_device_s: np.ndarray, t_host_s: np.ndarray, quantile: flo
                     ref_host_s=host_at_mean, delay_median_s=delay_med)
 
 
+def fit_camera_clock(tags: Iterable[Any] | streams.TagColumns, config: AlignConfig | None = None,
+                     fit_drift: bool = True) -> tuple[dict[str, Any], str | None]:
+    """The camera clock's fields of ClockEstimates, fitted to the tags' stamps and arrivals
+    (one point per camera frame), and a warning when it cannot be fitted ({} then). A stretch
+    under 10 s fits the offset alone: a camera crystal's drift is tens of ppm, a millisecond over
+    a minute, which a few seconds cannot resolve."""
+    cfg = config or AlignConfig()
+    tg = tags if isinstance(tags, streams.TagColumns) else streams.tag_columns(tags)
+    stamped = np.isfinite(tg.t_device_s)
+    if not stamped.any():
+        return {}, None if not len(tg) else "camera clock not fitted: the tags carry no camera stamps"
+    _, first = np.unique(tg.frame_index[stamped], return_index=True)  # several tags, one frame
+    td, th = tg.t_device_s[stamped][first], tg.t_host_s[stamped][first]
+    if len(td) < 10:
+        return {}, f"camera clock not fitted: only {len(td)} stamped frames"
+    try:
+        cf = fit_device_clock(td, th, cfg.camera_quantile, cfg.max_drift_ppm,
+                              fit_drift=fit_drift and float(td[-1] - td[0]) >= 10.0, device="camera")
+    except DataError as exc:
+        return {}, f"camera clock not fitted: {exc}"
+    return dict(camera_offset_s=cf.offset_s, camera_drift_ppm=cf.drift_ppm,
+                camera_ref_host_s=cf.ref_host_s, camera_clock_source="fit",
+                camera_delay_median_s=cf.delay_median_s, camera_frames=len(td)), None
+
+
+def refit_camera_clock(clocks: ClockEstimates, tags: Iterable[Any], config: AlignConfig | None = None,
+                       span_s: float = 60.0) -> ClockEstimates:
+    """`clocks` with the camera clock fitted to the tags of the last `span_s` (with
+    `camera_time = "device"`); unchanged when it cannot be fitted (no stamps, too few tags)."""
+    cfg = config or AlignConfig()
+    recs = list(tags)
+    if cfg.camera_time != "device" or not recs:
+        return clocks
+    t_new = max(float(t.t_host_s) for t in recs[-100:])
+    try:
+        fields, _ = fit_camera_clock([t for t in recs if float(t.t_host_s) >= t_new - span_s], cfg)
+    except DataError:  # records a tag column refuses: the clocks stay as they were
+        return clocks
+    return replace(clocks, **fields) if fields else clocks
+
+
 # ------------------------------------------------------------------------------------------
 
 
@@ -240,7 +313,9 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
 
     Any stream may be empty or None; what cannot be estimated gets the nominal value from
     `config` (latencies) or stays nan (tactile clock), with the reason in `warnings`. With
-    `fit_drift` False the BioTac clock's offset alone is fitted, its drift 0 (`fit_device_clock`)."""
+    `fit_drift` False the BioTac clock's offset alone is fitted, its drift 0 (`fit_device_clock`).
+    With `camera_time = "device"` the camera clock is fitted too (`fit_camera_clock`) and the
+    camera latency is measured from the tags' undelayed arrivals."""
     cfg = config or AlignConfig()
     cmd = commands if isinstance(commands, streams.CommandColumns) \
         else streams.command_columns(commands)
@@ -272,7 +347,13 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
     elif not len(st):
         st_src = "none" if not len(st) else st_src
 
-    # camera latency against the commands, or against the status reports
+    # the camera clock, then its latency against the commands, or against the status reports
+    cam_clock: dict[str, Any] = {}
+    if cfg.camera_time == "device" and len(tg):
+        cam_clock, why = fit_camera_clock(tg, cfg, fit_drift)
+        if why:
+            warnings.append(why)
+    t_tags = ClockEstimates(**cam_clock).tag_arrivals(tg)
     cam_lat, cam_src, cam_corr = cfg.camera_latency_s, "nominal", math.nan
     if len(tg):
         ref_t, ref_p = (kt, kp) if have_ref else (np.zeros(0), np.zeros((0, 2)))
@@ -282,7 +363,7 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
             if travel_st < cfg.min_motion_mm:
                 ref_t, ref_p = np.zeros(0), np.zeros((0, 2))
         if len(ref_t) >= 2:
-            fit = xcorr_latency(tg.t_host_s, tg.pos_mm, ref_t, ref_p, cfg.max_latency_s,
+            fit = xcorr_latency(t_tags, tg.pos_mm, ref_t, ref_p, cfg.max_latency_s,
                                 cfg.latency_step_s, cfg.xcorr_baseline_s)
             cam_corr = fit.corr
             if fit.ok and fit.corr >= cfg.min_correlation:
@@ -311,7 +392,7 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
         camera_latency_s=cam_lat, camera_latency_source=cam_src, camera_latency_corr=cam_corr,
         status_lag_s=st_lag if len(st) else cfg.status_lag_s,
         status_lag_source=st_src if len(st) else "none", status_lag_corr=st_corr,
-        warnings=tuple(warnings), **kw,
+        warnings=tuple(warnings), **kw, **cam_clock,
     )
 
 
@@ -335,7 +416,7 @@ def guard_latencies(old: ClockEstimates, new: ClockEstimates, status: Iterable[A
                     commands: Iterable[Any] | None = None) -> tuple[ClockEstimates, LatencyCheck]:
     """Keep `new`'s latencies only if they move the labels at `t_host_s` by at most the filter's
     own uncertainty there (rms against rms); otherwise keep `old`'s latencies (the rest of `new`,
-    the BioTac clock, is kept either way) and say why.
+    the BioTac and camera clocks, is kept either way) and say why.
 
     Both alignments are the offline smoother over the same records (`smooth`), one with each
     pair of latencies, so the shift is what the labels would really move by, whatever the
@@ -356,8 +437,9 @@ def guard_latencies(old: ClockEstimates, new: ClockEstimates, status: Iterable[A
     if len(t) == 0:
         return new, LatencyCheck(math.nan, math.nan, True, "no samples to check against")
     cmd = commands if cfg.use_commands else None
-    try:
-        a = smooth(cmd, status, tags, cfg, old)
+    before = replace(new, camera_latency_s=old.camera_latency_s, status_lag_s=old.status_lag_s)
+    try:  # the same clocks, the latencies alone differ
+        a = smooth(cmd, status, tags, cfg, before)
         b = smooth(cmd, status, tags, cfg, new)
     except DataError as exc:
         return new, LatencyCheck(math.nan, math.nan, True, f"not checked: {exc}")

@@ -42,6 +42,19 @@ class AlignConfig:
     # --- measurement noise ---------------------------------------------------------------------
     camera_sigma_mm: float = 0.3
     """White noise of one tag position, per axis (mm)."""
+    camera_time: Literal["device", "arrival"] = "device"
+    """How a tag observation is timed: "device" = by the camera's own stamp (the exposure time on
+    its clock), through a camera clock fitted to the stamps and arrivals (`camera_quantile`), so
+    that a host that delivers frames late (its reader starved by the training) does not move them; "arrival" = by the host's arrival time (the only rule before
+    2026-12-24). A tag without a stamp (a capture backend that gives none) is timed by its arrival
+    either way, and so is every tag until the camera clock has been fitted."""
+    camera_quantile: float = 0.5
+    """Quantile of the camera's arrival delays its clock line is fitted to: the median, so that
+    the camera latency keeps its meaning (exposure to a typical arrival) and its nominal value
+    holds whichever rule times the tags. A starved host lengthens the tail of the delays, which
+    moves a median line little (0.2 ms on the virtual rig with both cores busy besides), and the
+    simulated camera's delivery jitter is symmetric, which would put a low quantile's line
+    1.6 standard deviations early."""
     camera_timing_sd_s: float = 0.001
     """Jitter of the camera's exposure-to-arrival latency (s); adds (sd * velocity)^2."""
     status_sigma_mm: float = 0.02
@@ -126,6 +139,8 @@ class AlignConfig:
             check(getattr(self, name) >= 0, name, f"must be >= 0, got {getattr(self, name)!r}")
         check(self.motion_model in ("ca", "cv"), "motion_model", "must be 'ca' or 'cv'")
         check(0 < self.tactile_quantile < 0.5, "tactile_quantile", "must be in (0, 0.5)")
+        check(self.camera_time in ("device", "arrival"), "camera_time", "must be 'device' or 'arrival'")
+        check(0 < self.camera_quantile < 1, "camera_quantile", "must be in (0, 1)")
         check(0 <= self.min_correlation < 1, "min_correlation", "must be in [0, 1)")
         check(self.camera_latency_s <= self.max_latency_s, "camera_latency_s",
               "must not exceed max_latency_s")

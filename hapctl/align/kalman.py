@@ -9,13 +9,14 @@ Measurements, each at its own effective time (the time the position was true, no
 
 | kind     | effective time                 | measures | noise R                                    |
 |----------|--------------------------------|----------|--------------------------------------------|
-| camera   | arrival - camera latency       | p        | camera_sigma^2 I + camera_timing_sd^2 v v' |
+| camera   | arrival* - camera latency      | p        | camera_sigma^2 I + camera_timing_sd^2 v v' |
 | status   | arrival - status lag           | p + b    | status_sigma^2 I + status_timing_sd^2 v v' |
 | cmd pos  | the command's due time         | p + b    | command_sigma^2 I + command_timing_sd^2 v v'|
 | cmd vel  | middle of the jog segment      | v        | command_velocity_sigma^2 I                  |
 
 (v is the current estimate of the velocity: a timing error turns into a position error along the
-motion.) Measurements are grouped into nodes by effective time and processed in time order by a
+motion. *With `camera_time = "device"` and a fitted camera clock, a tag's arrival is the one its
+camera stamp gives, without the host's delivery delays: `ClockEstimates.tag_arrivals`.) Measurements are grouped into nodes by effective time and processed in time order by a
 filterpy `KalmanFilter`. Late measurements are handled by a state buffer with replay: every node
 keeps its prior and posterior; when a record arrives whose effective time lies before the newest
 node, the filter restarts from the posterior of the last unchanged node and replays the rest
@@ -198,7 +199,8 @@ def sensor_measurements(status: streams.StatusColumns, tags: streams.TagColumns,
     parts = []
     if len(tags):
         key = tags.frame_index.astype(float) * 4096 + tags.tag_id
-        parts.append(Measurements(tags.t_host_s - cam_lat, np.full(len(tags), CAMERA),
+        arrived = clocks.tag_arrivals(tags) if config.camera_time == "device" else tags.t_host_s
+        parts.append(Measurements(arrived - cam_lat, np.full(len(tags), CAMERA),
                                   tags.pos_mm.copy(), key))
     if len(status):
         parts.append(Measurements(status.t_host_s - st_lag, np.full(len(status), STATUS),

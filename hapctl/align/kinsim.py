@@ -14,6 +14,8 @@ acceleration limits, and the records the rig would produce while it moves:
   small calibration error;
 - tag positions at `camera_rate_hz`: the carriage position at mid-exposure plus white noise,
   arriving `camera_latency_s` after exposure with jitter, a fraction `camera_drop` of frames lost;
+  stamped with the exposure time on a camera clock when `camera_clock_offset_s` is set (else
+  without a stamp), and delayed further by a starved host (`camera_stall_prob`);
 - BioTac frames at `tactile_rate_hz` of the device's own clock, which runs with `tactile_offset_s`
   and `tactile_drift_ppm` against host time; receive delays are a floor plus an exponential tail
   plus occasional USB stalls that deliver a burst; a few frames are lost to bad CRCs (the next
@@ -115,6 +117,10 @@ class KinSimParams:
     camera_latency_s: float = 0.05  # mean latency, mid-exposure to host arrival (s)
     camera_latency_jitter_s: float = 0.001  # s.d. of the latency (s)
     camera_drop: float = 0.05  # fraction of frames without a detection
+    camera_clock_offset_s: float = math.nan  # camera stamp at host time host_t0_s; nan: no stamps
+    camera_clock_drift_ppm: float = 0.0  # camera clock rate error (ppm)
+    camera_stall_prob: float = 0.0  # chance per frame that the host's reader is late (a starved host)
+    camera_stall_max_s: float = 0.1  # it is late by up to this long; later frames queue behind (s)
     # BioTac
     tactile_rate_hz: float = 100.0  # on the device clock
     tactile_offset_s: float = 0.02  # device minus host time at host time host_t0_s (s)
@@ -135,14 +141,16 @@ class KinSimParams:
                      "status_lag_jitter_s", "camera_sigma_mm", "camera_latency_s",
                      "camera_latency_jitter_s", "tactile_delay_min_s", "tactile_delay_mean_s",
                      "tactile_stall_max_s", "tactile_noise_counts", "motion_start_s",
-                     "command_send_jitter_s"):
+                     "command_send_jitter_s", "camera_stall_max_s"):
             check(getattr(self, name) >= 0, name, "must be >= 0")
         for name in ("camera_drop", "tactile_stall_prob", "tactile_crc_drop",
-                     "tactile_glitch_prob"):
+                     "tactile_glitch_prob", "camera_stall_prob"):
             check(0 <= getattr(self, name) < 1, name, "must be in [0, 1)")
         x0, y0, x1, y1 = self.workspace_mm
         check(x1 > x0 and y1 > y0, "workspace_mm", "is empty")
         check(self.motion_start_s < self.duration_s, "motion_start_s", "must be < duration_s")
+        check(not math.isinf(self.camera_clock_offset_s), "camera_clock_offset_s", "must be finite or nan")
+        check(math.isfinite(self.camera_clock_drift_ppm), "camera_clock_drift_ppm", "must be finite")
 
 
 @dataclass
@@ -423,7 +431,16 @@ def simulate(params: KinSimParams | None = None, seed: int = 0,
         if dropped or te + lat > end:
             continue
         pos = _interp2(np.array([te]), tg, truth_g)[0] + noise
-        tags.append(SimTag(t0 + te + lat, math.nan, k, float(pos[0]), float(pos[1]), 0))
+        stamp = math.nan if math.isnan(p.camera_clock_offset_s) else \
+            p.camera_clock_offset_s + (1 + 1e-6 * p.camera_clock_drift_ppm) * te
+        tags.append(SimTag(t0 + te + lat, stamp, k, float(pos[0]), float(pos[1]), 0))
+    if p.camera_stall_prob > 0 and tags:  # a generator of its own: the other streams stay as they were
+        late = np.random.default_rng([seed, 30]).random((len(tags), 2))
+        t_arr = np.array([g.t_host_s for g in tags])
+        t_arr += np.where(late[:, 0] < p.camera_stall_prob, late[:, 1] * p.camera_stall_max_s, 0.0)
+        t_arr = np.maximum.accumulate(t_arr)  # one reader: a late frame holds up those behind it
+        tags = [SimTag(float(t), g.t_device_s, g.frame_index, g.x_mm, g.y_mm, g.tag_id)
+                for t, g in zip(t_arr, tags, strict=True)]
 
     # BioTac frames on the device clock
     response = default_response(rng)

@@ -166,6 +166,7 @@ class Explorer:
     def calibrate(self, rest_s: float = 1.0) -> None:
         """Tare at rest on the token and a first fit of the BioTac clock."""
         from hapctl.align import estimate_clocks
+        from hapctl.align.clocks import refit_camera_clock
         from hapctl.loop.tare import Tare
 
         self.plant.advance(rest_s)
@@ -190,6 +191,8 @@ class Explorer:
             self.clocks = estimate_clocks(tactile=s.frames, config=self.parts.align_config, fit_drift=False)
             self.store.log(f"the BioTac clock's drift could not be fitted on {rest_s:g} s at rest "
                            f"({exc}); its offset alone is used until the loop's refits take it")
+        # the camera clock's offset (a second cannot tell its drift; the refits take it)
+        self.clocks = refit_camera_clock(self.clocks, s.tags, self.parts.align_config)
         self._recent = s
 
     # -- planning -------------------------------------------------------------------------
@@ -320,7 +323,7 @@ class Explorer:
     def run(self, start_episode: int = 0) -> list[EpisodeResult]:
         """Episodes until the budget is spent. Returns their results (also saved)."""
         from hapctl.align import Aligner, estimate_clocks, make_windows
-        from hapctl.align.clocks import guard_latencies
+        from hapctl.align.clocks import guard_latencies, refit_camera_clock
 
         cfg = self.cfg
         trainer = self.parts.trainer
@@ -343,6 +346,7 @@ class Explorer:
         k = start_episode
         t_start = self.plant.now()
         all_frames: list[Any] = list(self._recent.frames)
+        all_tags: list[Any] = list(self._recent.tags)
         while self.left_mm() > 1e-6 and self.left_s() > 1e-6:
             plan = truncate_time(truncate(plan, self.left_mm()), min(self.left_s(), self.replan_s))
             tr = plan.traj
@@ -390,6 +394,7 @@ class Explorer:
                                 tags=s.tags)
                     pend_frames += s.frames
                     all_frames += s.frames
+                    all_tags += s.tags
                     self._refit_tactile_clock(all_frames)
                     # window the frames old enough for the fixed-lag estimate
                     if pend_frames and math.isfinite(aligner.newest_sensor_s):
@@ -473,6 +478,8 @@ class Explorer:
                     smp_all["t_host_s"][smp_all["usable"]], self.parts.align_config, ref)
             except DataError:
                 pass
+            # the next episode's camera clock, on the last minute's tags
+            self.clocks = refit_camera_clock(self.clocks, all_tags, self.parts.align_config)
             duty = self.collect_s / max(self.collect_s + self.idle_s, 1e-9)
             metrics = {
                 "episode": k, "path_mm": plan.path_mm, "cum_path_mm": self.spent_mm,

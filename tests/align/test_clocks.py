@@ -29,13 +29,79 @@ def test_xcorr_recovers_a_known_delay_on_exact_data() -> None:
 
 @pytest.mark.parametrize(("cam_s", "status_s"), [(0.083, 0.027), (0.02, 0.11)])
 def test_injected_latencies_are_recovered(cam_s: float, status_s: float) -> None:
-    params = kinsim.KinSimParams(duration_s=20.0, camera_latency_s=cam_s, status_lag_s=status_s)
+    params = kinsim.KinSimParams(duration_s=20.0, camera_latency_s=cam_s, status_lag_s=status_s,
+                                 camera_clock_offset_s=1815.4, camera_clock_drift_ppm=-25.0)
     ep = kinsim.simulate(params, seed=21)
     ck = estimate_clocks(ep.commands, ep.status, ep.tags, ep.tactile)
     assert ck.camera_latency_source == "xcorr" and ck.status_lag_source == "xcorr"
     assert ck.camera_latency_s == pytest.approx(cam_s, abs=0.0015)
     assert ck.status_lag_s == pytest.approx(status_s, abs=0.001)
+    assert ck.camera_clock_source == "fit"
     assert ck.warnings == ()
+
+
+def _tag_timing(ep: kinsim.Episode, ck: ClockEstimates, config: AlignConfig) -> np.ndarray:
+    """Error of the tags' effective times (as the filter uses them) against the true exposures."""
+    from hapctl.align.kalman import CAMERA, sensor_measurements
+    from hapctl.align.streams import status_columns, tag_columns
+
+    p = ep.params
+    tg = tag_columns(ep.tags)
+    meas = sensor_measurements(status_columns(()), tg, ck, config)
+    exposure = p.host_t0_s + (tg.t_device_s - p.camera_clock_offset_s) / (1 + 1e-6 * p.camera_clock_drift_ppm)
+    return np.sort(meas.t[meas.kind == CAMERA]) - np.sort(exposure)
+
+
+def test_camera_stamps_undo_a_starved_hosts_delivery_delays() -> None:
+    """A fifth of the frames reach the host up to 0.1 s late (its reader starved by the training;
+    a late frame holds up those behind it). Timed by their arrivals, the tags are 20 ms off in
+    rms, and the labels fused from them and the status reports 2.5x as far from the truth; timed
+    by the camera's stamps through the fitted camera clock, the tags are within a millisecond and
+    the labels as good as on an idle host."""
+    from hapctl.align import smooth
+
+    def run(stall: float, camera_time: str) -> tuple[float, float, ClockEstimates]:
+        p = kinsim.KinSimParams(duration_s=30.0, camera_clock_offset_s=1815.4,
+                                camera_clock_drift_ppm=-25.0, camera_stall_prob=stall)
+        ep = kinsim.simulate(p, seed=1)
+        cfg = AlignConfig(camera_time=camera_time, use_commands=False)  # type: ignore[arg-type]
+        ck = estimate_clocks(ep.commands, ep.status, ep.tags, ep.tactile, cfg)
+        t = ep.tactile_device_to_host(np.array([f.t_device_s for f in ep.tactile]))[200:-200]
+        m, _ = smooth(None, ep.status, ep.tags, cfg, ck).position_at(t)
+        label_rms = float(np.sqrt(np.mean(np.sum((m - ep.truth_at(t)) ** 2, axis=1))))
+        return float(np.sqrt(np.mean(_tag_timing(ep, ck, cfg) ** 2))), label_rms, ck
+
+    idle_t, idle_mm, _ = run(0.0, "device")
+    arr_t, arr_mm, ck_arr = run(0.2, "arrival")
+    dev_t, dev_mm, ck_dev = run(0.2, "device")
+    assert ck_dev.camera_clock_source == "fit" and ck_arr.camera_clock_source == "none"
+    assert ck_dev.camera_drift_ppm == pytest.approx(-25.0, abs=20.0)  # 0.6 ms over the 30 s
+    assert dev_t < 1e-3 and idle_t < 1e-3
+    assert arr_t > 0.01
+    assert dev_mm < 1.1 * idle_mm and dev_mm < 0.12
+    assert arr_mm > 2.0 * dev_mm, (arr_mm, dev_mm)
+
+
+def test_tags_without_stamps_keep_their_arrivals(episode: kinsim.Episode) -> None:
+    """The benchmark's camera gives no stamps (a capture backend without them): no camera clock,
+    a warning, and the tags timed by their arrivals as before; with `camera_time = "arrival"`
+    a fitted clock is not used."""
+    from hapctl.align.kalman import CAMERA, sensor_measurements
+    from hapctl.align.streams import status_columns, tag_columns
+
+    ck = estimate_clocks(episode.commands, episode.status, episode.tags, episode.tactile)
+    assert ck.camera_clock_source == "none" and not ck.has_camera_clock
+    assert any("no camera stamps" in w for w in ck.warnings)
+    tg = tag_columns(episode.tags)
+    np.testing.assert_array_equal(ck.tag_arrivals(tg), tg.t_host_s)
+    p = kinsim.KinSimParams(duration_s=10.0, camera_clock_offset_s=50.0, camera_stall_prob=0.3)
+    ep = kinsim.simulate(p, seed=4)
+    ck = estimate_clocks(ep.commands, ep.status, ep.tags, ep.tactile)
+    assert ck.has_camera_clock
+    tg = tag_columns(ep.tags)
+    meas = sensor_measurements(status_columns(()), tg, ck, AlignConfig(camera_time="arrival"))
+    np.testing.assert_allclose(np.sort(meas.t[meas.kind == CAMERA]),
+                               np.sort(tg.t_host_s - ck.camera_latency_s))
 
 
 def test_camera_latency_against_status_when_there_are_no_commands() -> None:
@@ -110,7 +176,8 @@ def test_clock_estimates_round_trip_through_json(episode: kinsim.Episode) -> Non
     ck = estimate_clocks(episode.commands, episode.status, episode.tags, episode.tactile)
     text = json.dumps(ck.to_dict())
     back = ClockEstimates.from_dict(json.loads(text))
-    assert back == ck
+    assert json.dumps(back.to_dict()) == text  # field by field, nan (no camera stamps) included
+    assert math.isnan(back.camera_offset_s) and back.camera_clock_source == "none"
     # a store that writes JSON null for nan (print_json does) reads back as nan
     d = ClockEstimates.nominal().to_dict()
     d = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in d.items()}
@@ -182,3 +249,30 @@ def test_a_latency_that_would_shift_the_labels_is_rejected(episode: kinsim.Episo
     assert taken.camera_latency_s == small.camera_latency_s
     same, check = guard_latencies(old, old, ep.status, ep.tags, t, cfg)
     assert check.accepted and check.shift_rms_mm == 0.0 and same == old
+
+
+def test_the_loop_refits_the_camera_clock_on_the_last_minute() -> None:
+    """`refit_camera_clock`: the camera clock of the tags of the last `span_s` only (a clock that
+    jumped 5 s earlier, before a reconnect, is not mixed in), and the clocks unchanged without
+    stamps or with `camera_time = "arrival"`."""
+    from dataclasses import replace
+
+    from hapctl.align.clocks import refit_camera_clock
+
+    p = kinsim.KinSimParams(duration_s=30.0, camera_clock_offset_s=100.0, camera_clock_drift_ppm=40.0)
+    ep = kinsim.simulate(p, seed=7)
+    t_cut = ep.tags[len(ep.tags) // 2].t_host_s
+    before = [replace(g, t_device_s=g.t_device_s - 5.0) for g in ep.tags if g.t_host_s < t_cut]
+    after = [g for g in ep.tags if g.t_host_s >= t_cut]
+    base = ClockEstimates.nominal()
+    ck = refit_camera_clock(base, before + after, span_s=after[-1].t_host_s - t_cut)
+    assert ck.camera_clock_source == "fit" and ck.camera_frames == len(after)
+    exposure = (np.array([g.t_device_s for g in after]) - 100.0) / (1 + 40e-6)
+    from hapctl.align.streams import tag_columns
+
+    arrived = ck.tag_arrivals(tag_columns(after)) - p.camera_latency_s
+    assert np.max(np.abs(arrived - exposure)) < 1e-3
+    assert refit_camera_clock(base, after, AlignConfig(camera_time="arrival")) is base
+    no_stamps = [replace(g, t_device_s=math.nan) for g in after]
+    assert refit_camera_clock(base, no_stamps) is base
+    assert refit_camera_clock(base, []) is base

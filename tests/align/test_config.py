@@ -22,6 +22,8 @@ def test_round_trip() -> None:
         ({"camera_sigma_mm": float("nan")}, "camera_sigma_mm: must be finite"),
         ({"motion_model": "jerk"}, "motion_model: 'jerk' is not one of"),
         ({"tactile_quantile": 0.7}, "tactile_quantile"),
+        ({"camera_time": "exposure"}, "camera_time: 'exposure' is not one of"),
+        ({"camera_quantile": 1.0}, "camera_quantile: must be in"),
         ({"camera_latency_s": 0.5}, "camera_latency_s: must not exceed max_latency_s"),
         ({"window_stride": 0}, "window_stride"),
         ({"history_s": 0.1}, "history_s: must exceed lag_s"),

@@ -23,8 +23,10 @@ WORKSPACE = (7.5, 7.5, 137.5, 137.5)  # the leaf scene's reachable workspace (th
 DRIVER_WORKSPACE = (7.55, 7.55, 137.45, 137.45)  # the driver's: 0.05 mm inside the soft limits
 # the labels' rms distance from the virtual rig's truth, per episode: measured 0.12-0.38 mm on an
 # idle machine and with both cores busy besides, 1.84 mm once while torch jobs shared the
-# machine (the stream stalled: tracking 2.8 mm). Labels 120 ms off at this speed are ~8 mm off
-LABEL_RMS_MM = 3.0
+# machine (the stream stalled: tracking 2.8 mm), 3.1 mm with `make test-slow` on two workers.
+# Those were tags timed by their arrivals; timed by the camera's stamps (`[align] camera_time`),
+# 0.25-0.35 mm with two torch processes saturating both cores. Labels 120 ms off at this speed are ~8 mm off
+LABEL_RMS_MM = 1.0
 
 SHORT = """
 [loop]
@@ -153,6 +155,8 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated, truth_log) -> None:
         assert np.all((c[:, 0] >= x0 - 1) & (c[:, 0] <= x1 + 1) & (c[:, 1] >= y0 - 1) & (c[:, 1] <= y1 + 1))
         info = run.raw_info(ep.index)
         assert info.closed and not info.truncated
+        # the simulated camera stamps its frames: the loop timed the tags by a fitted camera clock
+        assert ep.alignment["clocks"]["camera_clock_source"] == "fit", ep.alignment["clocks"]
         for topic in ("/gantry/command", "/gantry/status", "/camera/tag", "/biotac/frame"):
             assert info.counts.get(topic, 0) > 0, topic
         raw = run.raw(ep.index, ["/gantry/status", "/biotac/frame"])
