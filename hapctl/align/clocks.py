@@ -58,7 +58,7 @@ class ClockEstimates:
     camera_drift_ppm: float = math.nan  # camera clock rate minus host rate (ppm)
     camera_ref_host_s: float = 0.0
     camera_clock_source: str = "none"  # "fit" | "none"
-    camera_delay_median_s: float = math.nan  # median arrival delay above the fitted line
+    camera_late_p95_s: float = math.nan  # 95th percentile of the arrivals after the fitted line
     camera_frames: int = 0  # tags the camera clock was fitted to
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
@@ -282,9 +282,10 @@ def fit_camera_clock(tags: Iterable[Any] | streams.TagColumns, config: AlignConf
                               fit_drift=fit_drift and float(td[-1] - td[0]) >= 10.0, device="camera")
     except DataError as exc:
         return {}, f"camera clock not fitted: {exc}"
+    line = _device_to_host(td, cf.offset_s, cf.drift_ppm, cf.ref_host_s)
     return dict(camera_offset_s=cf.offset_s, camera_drift_ppm=cf.drift_ppm,
                 camera_ref_host_s=cf.ref_host_s, camera_clock_source="fit",
-                camera_delay_median_s=cf.delay_median_s, camera_frames=len(td)), None
+                camera_late_p95_s=float(np.percentile(th - line, 95)), camera_frames=len(td)), None
 
 
 def refit_camera_clock(clocks: ClockEstimates, tags: Iterable[Any], config: AlignConfig | None = None,

@@ -43,11 +43,12 @@ class AlignConfig:
     camera_sigma_mm: float = 0.3
     """White noise of one tag position, per axis (mm)."""
     camera_time: Literal["device", "arrival"] = "device"
-    """How a tag observation is timed: "device" = by the camera's own stamp (the exposure time on
-    its clock), through a camera clock fitted to the stamps and arrivals (`camera_quantile`), so
-    that a host that delivers frames late (its reader starved by the training) does not move them; "arrival" = by the host's arrival time (the only rule before
-    2026-12-24). A tag without a stamp (a capture backend that gives none) is timed by its arrival
-    either way, and so is every tag until the camera clock has been fitted."""
+    """How a tag observation is timed. "device": by the camera's own stamp (the exposure on its
+    clock), through a camera clock fitted to the stamps and arrivals (`camera_quantile`), so that
+    a host that delivers frames late (its reader starved by the training) does not move them.
+    "arrival": by the host's arrival time (the only rule before 2026-12-24). A tag without a stamp
+    (a capture backend that gives none) is timed by its arrival either way, and so is every tag
+    until the camera clock has been fitted."""
     camera_quantile: float = 0.5
     """Quantile of the camera's arrival delays its clock line is fitted to: the median, so that
     the camera latency keeps its meaning (exposure to a typical arrival) and its nominal value

@@ -16,7 +16,9 @@ Measurements, each at its own effective time (the time the position was true, no
 
 (v is the current estimate of the velocity: a timing error turns into a position error along the
 motion. *With `camera_time = "device"` and a fitted camera clock, a tag's arrival is the one its
-camera stamp gives, without the host's delivery delays: `ClockEstimates.tag_arrivals`.) Measurements are grouped into nodes by effective time and processed in time order by a
+camera stamp gives, without the host's delivery delays: `ClockEstimates.tag_arrivals`.)
+
+Measurements are grouped into nodes by effective time and processed in time order by a
 filterpy `KalmanFilter`. Late measurements are handled by a state buffer with replay: every node
 keeps its prior and posterior; when a record arrives whose effective time lies before the newest
 node, the filter restarts from the posterior of the last unchanged node and replays the rest

@@ -71,11 +71,13 @@ def test_camera_stamps_undo_a_starved_hosts_delivery_delays() -> None:
         label_rms = float(np.sqrt(np.mean(np.sum((m - ep.truth_at(t)) ** 2, axis=1))))
         return float(np.sqrt(np.mean(_tag_timing(ep, ck, cfg) ** 2))), label_rms, ck
 
-    idle_t, idle_mm, _ = run(0.0, "device")
+    idle_t, idle_mm, ck_idle = run(0.0, "device")
     arr_t, arr_mm, ck_arr = run(0.2, "arrival")
     dev_t, dev_mm, ck_dev = run(0.2, "device")
     assert ck_dev.camera_clock_source == "fit" and ck_arr.camera_clock_source == "none"
     assert ck_dev.camera_drift_ppm == pytest.approx(-25.0, abs=20.0)  # 0.6 ms over the 30 s
+    # how late the host delivered, reported with the clock
+    assert ck_idle.camera_late_p95_s < 0.003 < 0.03 < ck_dev.camera_late_p95_s
     assert dev_t < 1e-3 and idle_t < 1e-3
     assert arr_t > 0.01
     assert dev_mm < 1.1 * idle_mm and dev_mm < 0.12
