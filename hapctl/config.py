@@ -87,7 +87,11 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], where: str = "") -> T:
     }
     try:
         return cls(**kwargs)
-    except ConfigError:
+    except ConfigError as exc:
+        # `check` names a field of `cls` alone ("camera_quantile: ..."); name it as the file does.
+        field, sep, _ = str(exc).partition(": ")
+        if where and sep and field.isidentifier():
+            raise ConfigError(f"{where}.{exc}") from exc
         raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{where or cls.__name__}: {exc}") from exc

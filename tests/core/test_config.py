@@ -38,7 +38,7 @@ def test_round_trip() -> None:
         ({"mode": "cosine"}, "mode: 'cosine' is not one of"),
         ({"size": [1]}, "size: expected 2 values"),
         ({"inner": {"speed_mm_s": "fast"}}, "inner.speed_mm_s: expected a number"),
-        ({"inner": {"speed_mm_s": -1}}, "speed_mm_s: must be positive"),
+        ({"inner": {"speed_mm_s": -1}}, "inner.speed_mm_s: must be positive"),  # as the file names it
         ({"inner": {"sped": 1}}, "'inner.sped'"),
     ],
 )
@@ -46,6 +46,26 @@ def test_bad_fields_are_named(data: dict, needle: str) -> None:
     with pytest.raises(ConfigError, match=None) as info:
         from_mapping(Outer, data)
     assert needle in str(info.value)
+
+
+def test_a_check_is_named_by_its_place_once() -> None:
+    with pytest.raises(ConfigError) as info:
+        from_mapping(Inner, {"speed_mm_s": -1})
+    assert str(info.value) == "speed_mm_s: must be positive"
+    with pytest.raises(ConfigError) as info:
+        from_mapping(Outer, {"inner": {"speed_mm_s": -1}})
+    assert str(info.value) == "inner.speed_mm_s: must be positive"
+    with pytest.raises(ConfigError) as info:  # a check that names its place itself keeps it
+        from_mapping(Dotted, {"gain": -1.0}, "sim.sensor")
+    assert str(info.value) == "sensor.gain: must be >= 0"
+
+
+@dataclass(frozen=True)
+class Dotted:
+    gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        check(self.gain >= 0, "sensor.gain", "must be >= 0")
 
 
 def test_load_toml_errors(tmp_path) -> None:
