@@ -34,9 +34,15 @@ ARCHITECTURE_FIELDS = (
     "fourier_seed",
     "motion_condition",
     "motion_scale_mm_s",
+    "grid_cell_mm",
+    "grid_channels",
     "logvar_min",
     "logvar_max",
 )
+
+# Architecture fields added after checkpoints were first written, with the value that a
+# checkpoint without them was made with.
+ARCHITECTURE_LATER = {"grid_cell_mm": 0.0, "grid_channels": 8}
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,16 @@ class ModelConfig:
     motion_scale_mm_s: float = 60.0
     """Velocities enter the network divided by this (mm/s); also the speed at which entropy and
     epistemic maps are evaluated, averaged over `MAP_HEADINGS` directions."""
+    grid_cell_mm: float = 0.0
+    """A learnt feature grid in the condition: with a cell > 0 (mm), the position also enters as
+    `grid_channels` values read bilinearly off a trainable grid of nodes this far apart over the
+    workspace (clamped to its edge outside it), beside the Fourier features. Each node's values
+    are fitted only by the samples within one cell of it: a local prior (a sensor's reading is a
+    function of the surface under it), where the Fourier features' weights are shared by the whole
+    scene. The grid starts at zero, so a new model is the Fourier model's. 0: no grid (the
+    default; the paper has none). docs/science.md §34."""
+    grid_channels: int = 8
+    """Values per node of the feature grid (`grid_cell_mm`)."""
     nll_beta: float = 0.0
     """beta of the beta-NLL (Seitzer et al., "On the pitfalls of heteroscedastic uncertainty
     estimation with probabilistic neural networks", ICLR 2022): each sample's NLL is weighted by
@@ -136,7 +152,7 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         for name in ("data_dim", "cond_dim", "latent_dim", "depth", "first_width", "batch_size",
-                     "fourier_features"):
+                     "fourier_features", "grid_channels"):
             value = getattr(self, name)
             check(isinstance(value, int) and not isinstance(value, bool) and value > 0, name,
                   f"must be a positive integer, got {value!r}")
@@ -157,6 +173,12 @@ class ModelConfig:
               "fourier_bandwidth_mm", f"must be positive, got {self.fourier_bandwidth_mm}")
         check(math.isfinite(self.motion_scale_mm_s) and self.motion_scale_mm_s > 0.0,
               "motion_scale_mm_s", f"must be positive, got {self.motion_scale_mm_s}")
+        check(math.isfinite(self.grid_cell_mm) and self.grid_cell_mm >= 0.0, "grid_cell_mm",
+              f"must be >= 0 (0: no grid), got {self.grid_cell_mm}")
+        if self.grid_cell_mm > 0.0:
+            check(self.grid_shape[0] * self.grid_shape[1] <= 1_000_000, "grid_cell_mm",
+                  f"{self.grid_cell_mm} mm makes {self.grid_shape} nodes over the workspace; "
+                  f"at most a million")
         check(math.isfinite(self.nll_beta) and 0.0 <= self.nll_beta <= 1.0, "nll_beta",
               f"must be in [0, 1], got {self.nll_beta}")
         check(math.isfinite(self.kl_weight) and self.kl_weight >= 0.0, "kl_weight",
@@ -204,7 +226,16 @@ class ModelConfig:
     def cond_features(self) -> int:
         """Number of values the encoded condition feeds into each half."""
         pos = self.cond_dim if self.condition_encoding == "plain" else 2 * self.fourier_features
-        return pos + (2 if self.motion_condition else 0)
+        grid = self.grid_channels if self.grid_cell_mm > 0.0 else 0
+        return pos + grid + (2 if self.motion_condition else 0)
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """Nodes (rows along y, columns along x) of the feature grid: the first at the
+        workspace's lower corner, `grid_cell_mm` apart, enough to reach its far edges."""
+        x0, y0, x1, y1 = self.workspace_mm
+        cell = self.grid_cell_mm
+        return (math.ceil((y1 - y0) / cell - 1e-9) + 1, math.ceil((x1 - x0) / cell - 1e-9) + 1)
 
     def replace(self, **changes: object) -> ModelConfig:
         """A copy with `changes` applied (validated)."""

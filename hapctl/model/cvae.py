@@ -5,7 +5,8 @@
 
 Every hidden layer is Linear -> leaky ReLU -> dropout (training only; `dropout_masks`). `c` is the
 sensor position in mm; `f` scales it over the configured workspace (`plain`) or maps it to random
-Fourier features (`fourier`). The decoder's output distribution is N(mean, sigma^2 I) with one scalar
+Fourier features (`fourier`); with `grid_cell_mm` > 0 a learnt feature grid read at the position
+is appended (`grid_features`). The decoder's output distribution is N(mean, sigma^2 I) with one scalar
 `logvar = log sigma^2` per input, softly bounded to [logvar_min, logvar_max].
 
 Loss per sample (averaged over the batch), consistent with the reparameterisation
@@ -98,6 +99,9 @@ class CVAE(nn.Module):
             self.register_buffer("omega", (omega / cfg.fourier_bandwidth_mm).float())  # rad/mm
         else:
             self.register_buffer("omega", torch.zeros(cfg.cond_dim, 0))
+        self.grid: nn.Parameter | None = None
+        if cfg.grid_cell_mm > 0.0:
+            self.grid = nn.Parameter(torch.zeros(1, cfg.grid_channels, *cfg.grid_shape))
 
         enc_in = [cfg.data_dim + n_cond, *widths[:-1]]
         self.encoder = nn.ModuleList(nn.Linear(i, o) for i, o in zip(enc_in, widths, strict=True))
@@ -122,6 +126,8 @@ class CVAE(nn.Module):
             nn.init.kaiming_uniform_(layer.weight, a=self.config.init_a)
             bound = 1.0 / math.sqrt(layer.in_features)
             nn.init.uniform_(layer.bias, -bound, bound)
+        if self.grid is not None:
+            self.grid.zero_()
 
     # ------------------------------------------------------------------ pieces
     def encode_condition(self, c_mm: torch.Tensor) -> torch.Tensor:
@@ -134,9 +140,24 @@ class CVAE(nn.Module):
         else:
             phase = u @ self.omega
             f = torch.cat((torch.cos(phase), torch.sin(phase)), dim=1)
+        if self.grid is not None:
+            f = torch.cat((f, self.grid_features(c_mm[:, :2])), dim=1)
         if cfg.motion_condition:
             f = torch.cat((f, c_mm[:, 2:4] / cfg.motion_scale_mm_s), dim=1)
         return f
+
+    def grid_features(self, p_mm: torch.Tensor) -> torch.Tensor:
+        """(N, grid_channels): the feature grid read bilinearly at positions (N, 2) in mm, clamped
+        to the grid's edge outside it."""
+        assert self.grid is not None
+        rows, cols = self.config.grid_shape
+        cell = self.config.grid_cell_mm
+        lo = self.center - self.half_span
+        span = torch.tensor([(cols - 1) * cell, (rows - 1) * cell], dtype=p_mm.dtype)
+        g = 2.0 * (p_mm - lo) / span - 1.0  # node 0 at -1, the last node at +1 (align_corners)
+        out = F.grid_sample(self.grid, g.view(1, -1, 1, 2), mode="bilinear", padding_mode="border",
+                            align_corners=True)
+        return out.view(self.config.grid_channels, -1).t()
 
     def _masks(self, rows: int, widths: tuple[int, ...], generator: torch.Generator | None) -> Masks:
         if not self.training or self.config.dropout == 0.0:

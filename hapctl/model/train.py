@@ -44,7 +44,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from hapctl.config import from_mapping, to_mapping
 from hapctl.errors import CheckpointError, ConfigError, DataError, TrainingDiverged
-from hapctl.model.config import ARCHITECTURE_FIELDS, ModelConfig
+from hapctl.model.config import ARCHITECTURE_FIELDS, ARCHITECTURE_LATER, ModelConfig
 from hapctl.model.cvae import CVAE
 from hapctl.model.data import check_pairs
 
@@ -61,7 +61,7 @@ def _architecture_mismatch(saved: dict[str, Any], config: ModelConfig) -> list[s
     mine = config.architecture()
     diffs = []
     for name in ARCHITECTURE_FIELDS:
-        theirs = saved.get(name, "<missing>")
+        theirs = saved.get(name, ARCHITECTURE_LATER.get(name, "<missing>"))
         if isinstance(theirs, tuple):
             theirs = list(theirs)
         if theirs != mine[name]:
