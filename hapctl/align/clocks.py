@@ -19,6 +19,10 @@
   and arrival times (`camera_quantile`). A tag's arrival is then read off the line at its stamp
   (`ClockEstimates.tag_arrivals`): the arrival it would have had without the host's delivery
   delays. The camera latency is the delay from exposure to that undelayed arrival.
+- Status round trip (`AlignConfig.status_time = "query"`): both ends are host times, so no line
+  is fitted. The median of arrival minus query over the reports that the driver paired with their
+  `?` (`status_rtt_s`) is a typical arrival; a report is timed at its query plus that
+  (`ClockEstimates.status_arrivals`), and the status lag is the delay from its sample to then.
 
 A latency that cannot be estimated (too little motion, a weak or boundary peak, a missing stream)
 falls back to the nominal value of AlignConfig, and the reason is listed in `warnings`.
@@ -60,6 +64,9 @@ class ClockEstimates:
     camera_clock_source: str = "none"  # "fit" | "none"
     camera_late_p95_s: float = math.nan  # 95th percentile of the arrivals after the fitted line
     camera_frames: int = 0  # tags the camera clock was fitted to
+    status_rtt_s: float = math.nan  # median arrival minus query of the paired status reports
+    status_late_p95_s: float = math.nan  # 95th percentile of the arrivals after query + rtt
+    status_queried: int = 0  # paired reports the round trip was measured on
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @staticmethod
@@ -97,6 +104,15 @@ class ClockEstimates:
         return np.where(stamped, _device_to_host(np.where(stamped, tags.t_device_s, 0.0),
                                                  self.camera_offset_s, self.camera_drift_ppm,
                                                  self.camera_ref_host_s), tags.t_host_s)
+
+    def status_arrivals(self, status: streams.StatusColumns) -> np.ndarray:
+        """The status reports' host arrival times without the host's reading delays: their
+        query's time plus the median round trip. Reports without a query time, and all reports
+        while the round trip is unknown, keep their arrival times."""
+        if not math.isfinite(self.status_rtt_s):
+            return status.t_host_s
+        queried = np.isfinite(status.t_query_s)
+        return np.where(queried, status.t_query_s + self.status_rtt_s, status.t_host_s)
 
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
@@ -304,6 +320,36 @@ def refit_camera_clock(clocks: ClockEstimates, tags: Iterable[Any], config: Alig
     return replace(clocks, **fields) if fields else clocks
 
 
+def fit_status_clock(status: Iterable[Any] | streams.StatusColumns) -> tuple[dict[str, Any], str | None]:
+    """The status round trip's fields of ClockEstimates, measured on the reports that carry the
+    time of their query, and a warning when there are too few ({} then)."""
+    st = status if isinstance(status, streams.StatusColumns) else streams.status_columns(status)
+    queried = np.isfinite(st.t_query_s)
+    if not queried.any():  # the simulator's reports: lockstep polling delays nothing
+        return {}, None
+    if queried.sum() < 10:
+        return {}, f"status round trip not measured: only {int(queried.sum())} reports paired with their query"
+    rtt = st.t_host_s[queried] - st.t_query_s[queried]
+    med = float(np.median(rtt))
+    return dict(status_rtt_s=med, status_late_p95_s=float(np.percentile(rtt - med, 95)),
+                status_queried=int(queried.sum())), None
+
+
+def refit_status_clock(clocks: ClockEstimates, status: Iterable[Any], config: AlignConfig | None = None,
+                       ) -> ClockEstimates:
+    """`clocks` with the status round trip measured on `status` (with `status_time = "query"`);
+    unchanged when it cannot be (no query times, too few reports)."""
+    cfg = config or AlignConfig()
+    recs = list(status)
+    if cfg.status_time != "query" or not recs:
+        return clocks
+    try:
+        fields_, _ = fit_status_clock(recs)
+    except DataError:  # records a status column refuses: the clocks stay as they were
+        return clocks
+    return replace(clocks, **fields_) if fields_ else clocks
+
+
 # ------------------------------------------------------------------------------------------
 
 
@@ -334,10 +380,16 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
         warnings.append(f"commanded travel {travel:.1f} mm is below min_motion_mm: "
                         "latencies not estimated")
 
-    # status lag against the commands
+    # the status round trip, then the status lag against the commands
+    st_clock: dict[str, Any] = {}
+    if cfg.status_time == "query" and len(st):
+        st_clock, why = fit_status_clock(st)
+        if why:
+            warnings.append(why)
+    t_status = ClockEstimates(**st_clock).status_arrivals(st)
     st_lag, st_src, st_corr = cfg.status_lag_s, "nominal", math.nan
     if len(st) and have_ref:
-        fit = xcorr_latency(st.t_host_s, st.pos_mm, kt, kp, cfg.max_latency_s, cfg.latency_step_s,
+        fit = xcorr_latency(t_status, st.pos_mm, kt, kp, cfg.max_latency_s, cfg.latency_step_s,
                             cfg.xcorr_baseline_s)
         st_corr = fit.corr
         if fit.ok and fit.corr >= cfg.min_correlation:
@@ -359,7 +411,7 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
     if len(tg):
         ref_t, ref_p = (kt, kp) if have_ref else (np.zeros(0), np.zeros((0, 2)))
         if not have_ref and len(st) > 10:
-            ref_t, ref_p = st.t_host_s - st_lag, st.pos_mm
+            ref_t, ref_p = t_status - st_lag, st.pos_mm
             travel_st = float(np.sum(np.linalg.norm(np.diff(ref_p, axis=0), axis=1)))
             if travel_st < cfg.min_motion_mm:
                 ref_t, ref_p = np.zeros(0), np.zeros((0, 2))
@@ -393,7 +445,7 @@ def estimate_clocks(commands: Iterable[Any] | None = None, status: Iterable[Any]
         camera_latency_s=cam_lat, camera_latency_source=cam_src, camera_latency_corr=cam_corr,
         status_lag_s=st_lag if len(st) else cfg.status_lag_s,
         status_lag_source=st_src if len(st) else "none", status_lag_corr=st_corr,
-        warnings=tuple(warnings), **kw, **cam_clock,
+        warnings=tuple(warnings), **kw, **cam_clock, **st_clock,
     )
 
 

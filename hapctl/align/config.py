@@ -58,6 +58,14 @@ class AlignConfig:
     1.6 standard deviations early."""
     camera_timing_sd_s: float = 0.001
     """Jitter of the camera's exposure-to-arrival latency (s); adds (sd * velocity)^2."""
+    status_time: Literal["query", "arrival"] = "query"
+    """How a status report is timed. "query": by the host's `?` that asked for it plus the run's
+    median round trip (`ClockEstimates.status_rtt_s`), so that a host that reads the reports late
+    (its reader starved by the training) does not move them: GRBL samples a report within
+    milliseconds of the `?` reaching it (grbl/serial.c, grbl/protocol.c), whenever the host reads
+    it. "arrival": by the host's arrival time (the only rule before 2026-12-25). A report without
+    a query time (the simulator's, a driver that does not pair them) is timed by its arrival
+    either way, and so is every report until the round trip has been measured."""
     status_sigma_mm: float = 0.02
     """Noise of one status position (step quantisation, report rounding) (mm)."""
     status_timing_sd_s: float = 0.002
@@ -141,6 +149,7 @@ class AlignConfig:
         check(self.motion_model in ("ca", "cv"), "motion_model", "must be 'ca' or 'cv'")
         check(0 < self.tactile_quantile < 0.5, "tactile_quantile", "must be in (0, 0.5)")
         check(self.camera_time in ("device", "arrival"), "camera_time", "must be 'device' or 'arrival'")
+        check(self.status_time in ("query", "arrival"), "status_time", "must be 'query' or 'arrival'")
         check(0 < self.camera_quantile < 1, "camera_quantile", "must be in (0, 1)")
         check(0 <= self.min_correlation < 1, "min_correlation", "must be in [0, 1)")
         check(self.camera_latency_s <= self.max_latency_s, "camera_latency_s",

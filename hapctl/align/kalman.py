@@ -10,13 +10,15 @@ Measurements, each at its own effective time (the time the position was true, no
 | kind     | effective time                 | measures | noise R                                    |
 |----------|--------------------------------|----------|--------------------------------------------|
 | camera   | arrival* - camera latency      | p        | camera_sigma^2 I + camera_timing_sd^2 v v' |
-| status   | arrival - status lag           | p + b    | status_sigma^2 I + status_timing_sd^2 v v' |
+| status   | arrival** - status lag         | p + b    | status_sigma^2 I + status_timing_sd^2 v v' |
 | cmd pos  | the command's due time         | p + b    | command_sigma^2 I + command_timing_sd^2 v v'|
 | cmd vel  | middle of the jog segment      | v        | command_velocity_sigma^2 I                  |
 
 (v is the current estimate of the velocity: a timing error turns into a position error along the
 motion. *With `camera_time = "device"` and a fitted camera clock, a tag's arrival is the one its
-camera stamp gives, without the host's delivery delays: `ClockEstimates.tag_arrivals`.)
+camera stamp gives, without the host's delivery delays: `ClockEstimates.tag_arrivals`. **With
+`status_time = "query"` and a measured round trip, a report's arrival is its query's time plus
+the median round trip, without the host's reading delays: `ClockEstimates.status_arrivals`.)
 
 Measurements are grouped into nodes by effective time and processed in time order by a
 filterpy `KalmanFilter`. Late measurements are handled by a state buffer with replay: every node
@@ -205,7 +207,8 @@ def sensor_measurements(status: streams.StatusColumns, tags: streams.TagColumns,
         parts.append(Measurements(arrived - cam_lat, np.full(len(tags), CAMERA),
                                   tags.pos_mm.copy(), key))
     if len(status):
-        parts.append(Measurements(status.t_host_s - st_lag, np.full(len(status), STATUS),
+        arrived = clocks.status_arrivals(status) if config.status_time == "query" else status.t_host_s
+        parts.append(Measurements(arrived - st_lag, np.full(len(status), STATUS),
                                   status.pos_mm.copy(), status.t_host_s.copy()))
     return Measurements.concat(parts)
 

@@ -10,8 +10,9 @@ acceleration limits, and the records the rig would produce while it moves:
   timing error (smooth, zero mean: the driver's due times are right on average, see
   docs/alignment.md);
 - status reports at `status_rate_hz`: the machine position (step-quantised) at the sample time,
-  received `status_lag_s` later with jitter; the machine frame is offset from the scene frame by a
-  small calibration error;
+  received `status_lag_s` later with jitter (with the time of the `?` that asked for it when
+  `status_query_lead_s` is set, and delayed further by a starved host: `status_stall_prob`); the
+  machine frame is offset from the scene frame by a small calibration error;
 - tag positions at `camera_rate_hz`: the carriage position at mid-exposure plus white noise,
   arriving `camera_latency_s` after exposure with jitter, a fraction `camera_drop` of frames lost;
   stamped with the exposure time on a camera clock when `camera_clock_offset_s` is set (else
@@ -34,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -59,6 +60,7 @@ class SimStatus:
     y_mm: float
     z_mm: float
     feed_mm_min: float
+    t_query_s: float = math.nan  # host time of the `?` the report answered; nan: not known
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +113,9 @@ class KinSimParams:
     status_lag_s: float = 0.04  # mean lag, machine sample to host receive (s)
     status_lag_jitter_s: float = 0.002  # s.d. of the lag (s)
     steps_per_mm: float = 40.0  # position quantisation of the reports
+    status_query_lead_s: float = math.nan  # the `?` left the host this long before the sample; nan: no query times
+    status_stall_prob: float = 0.0  # chance per report that the host's reader is late (a starved host)
+    status_stall_max_s: float = 0.1  # it is late by up to this long; later reports queue behind (s)
     # camera
     camera_rate_hz: float = 30.0
     camera_sigma_mm: float = 0.3  # white noise per axis (mm)
@@ -141,11 +146,13 @@ class KinSimParams:
                      "status_lag_jitter_s", "camera_sigma_mm", "camera_latency_s",
                      "camera_latency_jitter_s", "tactile_delay_min_s", "tactile_delay_mean_s",
                      "tactile_stall_max_s", "tactile_noise_counts", "motion_start_s",
-                     "command_send_jitter_s", "camera_stall_max_s"):
+                     "command_send_jitter_s", "camera_stall_max_s", "status_stall_max_s"):
             check(getattr(self, name) >= 0, name, "must be >= 0")
         for name in ("camera_drop", "tactile_stall_prob", "tactile_crc_drop",
-                     "tactile_glitch_prob", "camera_stall_prob"):
+                     "tactile_glitch_prob", "camera_stall_prob", "status_stall_prob"):
             check(0 <= getattr(self, name) < 1, name, "must be in [0, 1)")
+        check(math.isnan(self.status_query_lead_s) or self.status_query_lead_s >= 0,
+              "status_query_lead_s", "must be >= 0 (nan: no query times)")
         x0, y0, x1, y1 = self.workspace_mm
         check(x1 > x0 and y1 > y0, "workspace_mm", "is empty")
         check(self.motion_start_s < self.duration_s, "motion_start_s", "must be < duration_s")
@@ -404,6 +411,7 @@ def simulate(params: KinSimParams | None = None, seed: int = 0,
 
     # status reports
     status: list[SimStatus] = []
+    no_queries = math.isnan(p.status_query_lead_s)
     n_st = math.floor(end * p.status_rate_hz)
     speed_g = np.linalg.norm(np.gradient(machine_g, dtg, axis=0), axis=1)
     for k in range(n_st):
@@ -416,7 +424,16 @@ def simulate(params: KinSimParams | None = None, seed: int = 0,
         m = np.round(m * p.steps_per_mm) / p.steps_per_mm
         sp = float(np.interp(ts, tg, speed_g))
         status.append(SimStatus(t0 + recv, "Jog" if sp > 0.05 else "Idle", round(float(m[0]), 3),
-                                round(float(m[1]), 3), 0.0, round(sp * 60.0, 0)))
+                                round(float(m[1]), 3), 0.0, round(sp * 60.0, 0),
+                                math.nan if no_queries else t0 + ts - p.status_query_lead_s))
+    if p.status_stall_prob > 0 and status:  # a generator of its own: the other streams stay as they were
+        late = np.random.default_rng([seed, 31]).random((len(status), 2))
+        t_arr = np.array([r.t_host_s for r in status])
+        t_arr += np.where(late[:, 0] < p.status_stall_prob, late[:, 1] * p.status_stall_max_s, 0.0)
+        # one reader: a late report holds up those behind it, which it then reads line by line
+        step = 1e-5 * np.arange(len(t_arr))
+        t_arr = np.maximum.accumulate(t_arr - step) + step
+        status = [replace(r, t_host_s=float(t)) for t, r in zip(t_arr, status, strict=True)]
 
     # camera
     tags: list[SimTag] = []

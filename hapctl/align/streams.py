@@ -111,6 +111,7 @@ class StatusColumns:
 
     t_host_s: np.ndarray  # (N,)
     pos_mm: np.ndarray  # (N, 2)
+    t_query_s: np.ndarray  # (N,) host time of the query each report answered; nan where unknown
     duplicates: int = 0
 
     def __len__(self) -> int:
@@ -168,10 +169,18 @@ def _commands_from_array(a: np.ndarray, dups0: int = 0) -> CommandColumns:
 
 
 def status_columns(records: Iterable[Any] | None) -> StatusColumns:
-    rows = _read(records, "status", ("t_host_s", "x_mm", "y_mm"))
+    """Status reports; `t_query_s` (the query a report answered) is optional, nan if absent."""
+    rows = _read(records, "status", ("t_host_s", "x_mm", "y_mm"), {"t_query_s": math.nan})
     names = ("t_host_s", "x_mm", "y_mm")
-    a = np.array([[_float(v, "status", i, n) for v, n in zip(r, names, strict=True)]
-                  for i, r in enumerate(rows)], dtype=float).reshape(-1, 3)
+    a = np.empty((len(rows), 4))
+    for i, r in enumerate(rows):
+        a[i, :3] = [_float(v, "status", i, n) for v, n in zip(r[:3], names, strict=True)]
+        a[i, 3] = math.nan if r[3] is None else _float(r[3], "status", i, "t_query_s", allow_nan=True)
+    bad = np.isfinite(a[:, 3]) & (a[:, 3] > a[:, 0])
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise DataError(f"status record {i}: t_query_s {a[i, 3]!r} is after its arrival "
+                        f"t_host_s {a[i, 0]!r}")
     return _status_from_array(a)
 
 
@@ -180,7 +189,7 @@ def _status_from_array(a: np.ndarray, dups0: int = 0) -> StatusColumns:
     a = a[order]
     keep, dups = _dedup(a[:, 0], a, order, "status", "t_host_s")
     a = a[keep]
-    return StatusColumns(a[:, 0].copy(), a[:, 1:3].copy(), dups + dups0)
+    return StatusColumns(a[:, 0].copy(), a[:, 1:3].copy(), a[:, 3].copy(), dups + dups0)
 
 
 def tag_columns(records: Iterable[Any] | None) -> TagColumns:
@@ -294,8 +303,8 @@ def merge_commands(a: CommandColumns, b: CommandColumns) -> CommandColumns:
 
 
 def merge_status(a: StatusColumns, b: StatusColumns) -> StatusColumns:
-    arr = np.concatenate([np.column_stack([a.t_host_s, a.pos_mm]),
-                          np.column_stack([b.t_host_s, b.pos_mm])]).reshape(-1, 3)
+    arr = np.concatenate([np.column_stack([a.t_host_s, a.pos_mm, a.t_query_s]),
+                          np.column_stack([b.t_host_s, b.pos_mm, b.t_query_s])]).reshape(-1, 4)
     return _status_from_array(arr, a.duplicates + b.duplicates)
 
 
