@@ -60,6 +60,8 @@ class GantryStatus(Protocol):
     def z_mm(self) -> float: ...
     @property
     def feed_mm_min(self) -> float: ...
+    @property
+    def t_query_s(self) -> float: ...  # host time of the `?` it answered; nan if not known
 
 
 class TactileFrame(Protocol):

@@ -86,6 +86,7 @@ class GantryStatusRecord:
     z_mm: float
     feed_mm_min: float
     t_sample_s: float  # when the controller sampled it (ground truth: t_host_s - report lag)
+    t_query_s: float = math.nan  # the host's `?`: lockstep polling has none (timed by arrival)
 
 
 @dataclass(frozen=True, slots=True)

@@ -66,7 +66,7 @@ def drain(plant: Plant) -> Streams:
 
 RECORD_FIELDS = {
     "/gantry/command": ("t_host_s", "t_due_s", "x_mm", "y_mm", "feed_mm_min"),
-    "/gantry/status": ("t_host_s", "state", "x_mm", "y_mm", "z_mm", "feed_mm_min"),
+    "/gantry/status": ("t_host_s", "state", "x_mm", "y_mm", "z_mm", "feed_mm_min", "t_query_s"),
     "/camera/tag": ("t_host_s", "t_device_s", "frame_index", "x_mm", "y_mm", "tag_id"),
     "/biotac/frame": ("t_host_s", "t_device_s", "seq", "counts"),
 }
@@ -166,7 +166,7 @@ class Explorer:
     def calibrate(self, rest_s: float = 1.0) -> None:
         """Tare at rest on the token and a first fit of the BioTac clock."""
         from hapctl.align import estimate_clocks
-        from hapctl.align.clocks import refit_camera_clock
+        from hapctl.align.clocks import refit_camera_clock, refit_status_clock
         from hapctl.loop.tare import Tare
 
         self.plant.advance(rest_s)
@@ -193,6 +193,9 @@ class Explorer:
                            f"({exc}); its offset alone is used until the loop's refits take it")
         # the camera clock's offset (a second cannot tell its drift; the refits take it)
         self.clocks = refit_camera_clock(self.clocks, s.tags, self.parts.align_config)
+        # the status reports' round trip from their queries (estimate_clocks measures it again
+        # on every episode)
+        self.clocks = refit_status_clock(self.clocks, s.status, self.parts.align_config)
         self._recent = s
 
     # -- planning -------------------------------------------------------------------------

@@ -68,7 +68,10 @@ KNOWN_TOPICS: dict[str, dict[str, Any]] = {
             "y_mm": {**_NUMBER, "description": "position y in the scene frame (mm)"},
             "z_mm": {**_NUMBER, "description": "position z (mm)"},
             "feed_mm_min": {**_NUMBER, "description": "current feed (mm/min)"},
+            "t_query_s": {**_NUMBER_OR_NULL,
+                          "description": "host time of the '?' the report answered (s); null if not known"},
         },
+        "optional": ["t_query_s"],  # a driver that does not pair reports with their queries
     },
     "/camera/tag": {
         "title": "hapctl.TagObservation",
@@ -323,7 +326,8 @@ class RawWriter:
         known = KNOWN_TOPICS.get(topic)
         props: dict[str, Any] = {}
         if known is not None:
-            missing = [k for k in known["properties"] if k not in converted and k != "t_host_s"]
+            optional = {"t_host_s", *known.get("optional", ())}
+            missing = [k for k in known["properties"] if k not in converted and k not in optional]
             if missing:
                 raise DataError(f"{topic}: record lacks field(s) {', '.join(missing)}")
             props.update(known["properties"])

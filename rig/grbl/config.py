@@ -48,6 +48,12 @@ class GrblConfig:
     """`$H` may take this long, s."""
     status_timeout_s: float = 0.6
     """No status report for this long (outside homing) is a fault, s."""
+    status_reply_timeout_s: float = 0.25
+    """The driver keeps one `?` outstanding at a time, so that each report is paired with the
+    query that asked for it (`GrblStatus.t_query_s`: GRBL samples a report within milliseconds of
+    the `?` reaching it, grbl/serial.c and grbl/protocol.c, and two queries before its check
+    would give one report). A query unanswered this long is given up on and the next one sent;
+    the report after that is not paired (it may answer either), s."""
     stream_watchdog_s: float = 0.5
     """A path whose next segment is this overdue is cancelled, s."""
     host_watchdog_s: float | None = None
@@ -103,7 +109,8 @@ class GrblConfig:
                 raise GrblConfigError(f"GrblConfig.{name}: {msg}")
 
         for name in ("poll_hz", "follow_poll_hz", "segment_s", "lookahead_s", "banner_timeout_s", "reply_timeout_s",
-                     "homing_timeout_s", "status_timeout_s", "stream_watchdog_s", "safe_feed_mm_min",
+                     "homing_timeout_s", "status_timeout_s", "status_reply_timeout_s",
+                     "stream_watchdog_s", "safe_feed_mm_min",
                      "start_tolerance_mm"):
             v = getattr(self, name)
             need(isinstance(v, int | float) and math.isfinite(v) and v > 0, name,
@@ -133,6 +140,8 @@ class GrblConfig:
              f"must be 0..5 mm, got {self.edge_margin_mm!r}")
         need(self.status_timeout_s > 1.0 / self.poll_hz, "status_timeout_s",
              "must be longer than one poll period")
+        need(self.status_reply_timeout_s < self.status_timeout_s, "status_reply_timeout_s",
+             f"must be shorter than status_timeout_s ({self.status_timeout_s})")
         for name in ("workspace_mm", "envelope_mm"):
             box = getattr(self, name)
             if box is not None:

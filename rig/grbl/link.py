@@ -82,6 +82,8 @@ class Link:
         self._last_status_planner_free: int | None = None
         self._acks_since_status = 0
         self._t_last_status = math.nan
+        self._query_t = math.nan  # host time of the outstanding `?`; nan: none outstanding
+        self._query_clean = True  # no earlier query's reply can still arrive (see _poll_loop)
         self._t_last_host_call = clock()
         self._wco: tuple[float, float, float] | None = None
         self._garbage = 0
@@ -313,6 +315,7 @@ class Link:
         """A status report the link garbled: skipped and counted (as UGS and cncjs do); more than
         max_bad_status within bad_status_window_s is a fault."""
         self.n_bad_status += 1
+        self._take_query(t)  # it answered the outstanding query
         if not self._connected:
             return
         n = self._bad_status_times.add(t)
@@ -394,9 +397,18 @@ class Link:
             self._last_ok_line_no = n
             self._set_fault(GrblError(reply.code, reply.meaning, p.line))
 
+    def _take_query(self, t: float) -> float:
+        """The time of the query a report received at `t` answered, nan when it cannot be told
+        (none outstanding, or a query given up on whose reply may be this one)."""
+        with self._lock:
+            t_query = self._query_t if self._query_clean and self._query_t <= t else math.nan
+            self._query_t = math.nan
+            self._query_clean = True
+        return t_query
+
     def _on_status(self, st: P.Status, raw: bytes, t: float, n: int) -> None:
         inches = self.settings is not None and self.settings.report_inches
-        rec, self._wco = status_record(st, raw, t, self._wco, inches)
+        rec, self._wco = status_record(st, raw, t, self._wco, inches, self._take_query(t))
         self._last_status = rec
         self._last_status_line_no = n
         self._t_last_status = t

@@ -222,6 +222,18 @@ class Motion(Link):
                 return
             if self._silenced:
                 continue
+            # One `?` outstanding at a time, so that every report is paired with its query
+            # (`status_reply_timeout_s`); one given up on may still be answered, so the report
+            # after the next query is not paired.
+            with self._lock:
+                waiting = now - self._query_t < cfg.status_reply_timeout_s  # False when nan
+                if not waiting:
+                    self._query_clean = math.isnan(self._query_t)
+                    self._query_t = self._clock()
+            if waiting:
+                next_t = now + min(period, 0.005)  # ask as soon as the reply is in
+                self._check_watchdogs(now)
+                continue
             try:
                 self._write(P.STATUS_QUERY)
             except GrblDisconnected:

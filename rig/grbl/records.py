@@ -52,6 +52,7 @@ class GrblStatus:
     planner_free: int | None = None
     rx_free: int | None = None
     raw: str = ""
+    t_query_s: float = math.nan  # host time of the `?` this report answered; nan if not paired
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,7 @@ def tracking_stats(
 
 def status_record(st: P.Status, raw: bytes, t_host_s: float,
                   wco: tuple[float, float, float] | None, inches: bool = False,
+                  t_query_s: float = math.nan,
                   ) -> tuple[GrblStatus, tuple[float, float, float] | None]:
     """A parsed report in the work (scene) frame, mm, and the work offset it implies (its own
     `WCO:` field, else the last one known). GRBL reports either MPos or WPos ($10 bit 0), in
@@ -143,6 +145,7 @@ def status_record(st: P.Status, raw: bytes, t_host_s: float,
         planner_free=st.planner_free,
         rx_free=st.rx_free,
         raw=raw.decode("ascii", "replace"),
+        t_query_s=t_query_s,
     )
     return rec, wco
 

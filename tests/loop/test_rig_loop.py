@@ -157,6 +157,9 @@ def test_two_episodes_on_the_virtual_rig(serve, calibrated, truth_log) -> None:
         assert info.closed and not info.truncated
         # the simulated camera stamps its frames: the loop timed the tags by a fitted camera clock
         assert ep.alignment["clocks"]["camera_clock_source"] == "fit", ep.alignment["clocks"]
+        # the driver paired the status reports with their queries: timed by them
+        assert ep.alignment["clocks"]["status_queried"] > 0.9 * info.counts["/gantry/status"], \
+            ep.alignment["clocks"]
         for topic in ("/gantry/command", "/gantry/status", "/camera/tag", "/biotac/frame"):
             assert info.counts.get(topic, 0) > 0, topic
         raw = run.raw(ep.index, ["/gantry/status", "/biotac/frame"])

@@ -47,7 +47,8 @@ class FakeGrbl:
     counted 128-byte receive buffer, 15-block planner, constant-feed motion (no acceleration),
     soft limits over [0, 200] mm (homing towards -X -Y, `Z` in [OPT:]), real-time bytes; `$H`
     leaves it where it is (10, 10). Faults: `banner` (another firmware), and set before or
-    during a test `garbage_on_jog`, `drop_ok_on_jog` (the n-th jog), `freeze_status`."""
+    during a test `garbage_on_jog`, `drop_ok_on_jog` (the n-th jog), `freeze_status`,
+    `drop_status_replies` (ignore that many `?`, as a reset or a garbled byte would)."""
 
     def __init__(self, *, banner: bytes = BANNER) -> None:
         self.master, self.slave = os.openpty()
@@ -71,6 +72,8 @@ class FakeGrbl:
         self.drop_ok_on_jog: int | None = None
         self.garbage_on_jog: int | None = None
         self.freeze_status = False
+        self.drop_status_replies = 0
+        self.query_times: list[float] = []  # when each `?` arrived
         self._out = bytearray()
         self._lock = threading.Lock()
         self._stop = False
@@ -136,7 +139,10 @@ class FakeGrbl:
             self.realtime.append((now, b))
             with self._lock:
                 if b == b"?":
-                    if not self.freeze_status and self.state != "Home":
+                    self.query_times.append(now)
+                    if self.drop_status_replies > 0:
+                        self.drop_status_replies -= 1
+                    elif not self.freeze_status and self.state != "Home":
                         self._out.extend(self._status().encode() + b"\r\n")
                 elif b in (b"\x85", b"!"):
                     if self.state == "Jog":

@@ -581,6 +581,48 @@ def test_a_reset_from_elsewhere_mid_stream(rig) -> None:
     assert g.drain_commands()
 
 
+def test_every_report_is_paired_with_the_one_query_outstanding(rig) -> None:
+    """The driver keeps one `?` outstanding: each report carries its query's time, before its
+    arrival, and the next query is sent only after it arrived."""
+    _, g = rig
+    g.follow(*path(1.0))
+    g.wait(5)
+    st = g.drain_status()
+    assert len(st) >= 8
+    tq = np.array([r.t_query_s for r in st])
+    th = np.array([r.t_host_s for r in st])
+    assert np.isfinite(tq).all()
+    assert (tq < th).all() and (th - tq < 0.2).all()
+    assert (tq[1:] >= th[:-1]).all()  # never two outstanding
+
+
+@pytest.mark.pty
+def test_a_lost_status_reply_is_given_up_on_and_the_ambiguous_report_not_paired() -> None:
+    """GRBL drops a `?` (a reset, a garbled byte): after `status_reply_timeout_s` the driver asks
+    again; the report that follows may answer either query, so it carries no query time, and the
+    ones after it are paired again."""
+    fake = FakeGrbl()
+    g = connect_fake(fake, status_reply_timeout_s=0.15)
+    try:
+        g.drain_status()
+        n0 = len(fake.query_times)
+        fake.drop_status_replies = 1
+        assert wait_for(lambda: fake.drop_status_replies == 0)
+        time.sleep(0.6)
+        st = g.drain_status()
+        tq = np.array([r.t_query_s for r in st])
+        assert np.isnan(tq).sum() == 1, tq  # the report after the query given up on
+        lost = int(np.flatnonzero(np.isnan(tq))[0])
+        assert np.isfinite(tq[lost + 1:]).all() and len(tq) > lost + 2
+        # the queries came every poll period (0.1 s), except once: the timeout's wait
+        gaps = np.diff(fake.query_times[n0 - 1:])
+        assert ((gaps > 0.145) & (gaps < 0.2)).sum() == 1, gaps
+        assert g.fault is None
+    finally:
+        g.close()
+        fake.close()
+
+
 @pytest.mark.pty
 def test_status_reports_stop_coming() -> None:
     fake = FakeGrbl()  # FakeGrbl: status reports that stop while the rest talks (a hung firmware)
