@@ -53,7 +53,8 @@ class GrblConfig:
     query that asked for it (`GrblStatus.t_query_s`: GRBL samples a report within milliseconds of
     the `?` reaching it, grbl/serial.c and grbl/protocol.c, and two queries before its check
     would give one report). A query unanswered this long is given up on and the next one sent;
-    the report after that is not paired (it may answer either), s."""
+    the reports of the `status_timeout_s` after that are not paired (a late reply may answer
+    either query), s."""
     stream_watchdog_s: float = 0.5
     """A path whose next segment is this overdue is cancelled, s."""
     host_watchdog_s: float | None = None

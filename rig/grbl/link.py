@@ -83,7 +83,7 @@ class Link:
         self._acks_since_status = 0
         self._t_last_status = math.nan
         self._query_t = math.nan  # host time of the outstanding `?`; nan: none outstanding
-        self._query_clean = True  # no earlier query's reply can still arrive (see _poll_loop)
+        self._unpaired_until = -math.inf  # after a query given up on: reports not paired (_poll_loop)
         self._t_last_host_call = clock()
         self._wco: tuple[float, float, float] | None = None
         self._garbage = 0
@@ -399,11 +399,11 @@ class Link:
 
     def _take_query(self, t: float) -> float:
         """The time of the query a report received at `t` answered, nan when it cannot be told
-        (none outstanding, or a query given up on whose reply may be this one)."""
+        (none outstanding, or soon after a query given up on, whose reply may still come)."""
         with self._lock:
-            t_query = self._query_t if self._query_clean and self._query_t <= t else math.nan
+            paired = t >= self._unpaired_until and self._query_t <= t  # False when nan
+            t_query = self._query_t if paired else math.nan
             self._query_t = math.nan
-            self._query_clean = True
         return t_query
 
     def _on_status(self, st: P.Status, raw: bytes, t: float, n: int) -> None:

@@ -223,12 +223,14 @@ class Motion(Link):
             if self._silenced:
                 continue
             # One `?` outstanding at a time, so that every report is paired with its query
-            # (`status_reply_timeout_s`); one given up on may still be answered, so the report
-            # after the next query is not paired.
+            # (`status_reply_timeout_s`). A query given up on may still be answered, late, and
+            # then every reply in flight may answer either of two queries: for status_timeout_s
+            # (longer without any report is a fault) the reports are not paired.
             with self._lock:
                 waiting = now - self._query_t < cfg.status_reply_timeout_s  # False when nan
                 if not waiting:
-                    self._query_clean = math.isnan(self._query_t)
+                    if math.isfinite(self._query_t):
+                        self._unpaired_until = now + cfg.status_timeout_s
                     self._query_t = self._clock()
             if waiting:
                 next_t = now + min(period, 0.005)  # ask as soon as the reply is in

@@ -583,8 +583,12 @@ def test_a_reset_from_elsewhere_mid_stream(rig) -> None:
 
 def test_every_report_is_paired_with_the_one_query_outstanding(rig) -> None:
     """The driver keeps one `?` outstanding: each report carries its query's time, before its
-    arrival, and the next query is sent only after it arrived."""
+    arrival, and the next query is sent only after it arrived. (While homing GRBL answers no
+    query, grbl/limits.c:320, so the queries the driver gave up on then leave the reports of the
+    next `status_timeout_s` unpaired: the test starts after that.)"""
     _, g = rig
+    time.sleep(GrblConfig().status_timeout_s)
+    g.drain_status()
     g.follow(*path(1.0))
     g.wait(5)
     st = g.drain_status()
@@ -597,23 +601,25 @@ def test_every_report_is_paired_with_the_one_query_outstanding(rig) -> None:
 
 
 @pytest.mark.pty
-def test_a_lost_status_reply_is_given_up_on_and_the_ambiguous_report_not_paired() -> None:
+def test_a_lost_status_reply_is_given_up_on_and_the_ambiguous_reports_not_paired() -> None:
     """GRBL drops a `?` (a reset, a garbled byte): after `status_reply_timeout_s` the driver asks
-    again; the report that follows may answer either query, so it carries no query time, and the
-    ones after it are paired again."""
+    again; for `status_timeout_s` after that a reply may answer either query, so those reports
+    carry no query time, and the ones after are paired again."""
     fake = FakeGrbl()
-    g = connect_fake(fake, status_reply_timeout_s=0.15)
+    g = connect_fake(fake, status_reply_timeout_s=0.15, status_timeout_s=0.35)
     try:
         g.drain_status()
         n0 = len(fake.query_times)
         fake.drop_status_replies = 1
         assert wait_for(lambda: fake.drop_status_replies == 0)
-        time.sleep(0.6)
+        time.sleep(1.0)
         st = g.drain_status()
         tq = np.array([r.t_query_s for r in st])
-        assert np.isnan(tq).sum() == 1, tq  # the report after the query given up on
-        lost = int(np.flatnonzero(np.isnan(tq))[0])
-        assert np.isfinite(tq[lost + 1:]).all() and len(tq) > lost + 2
+        th = np.array([r.t_host_s for r in st])
+        lost = np.flatnonzero(np.isnan(tq))
+        assert len(lost) >= 1 and np.array_equal(lost, np.arange(lost[0], lost[-1] + 1)), tq
+        assert th[lost[-1]] - th[lost[0]] < 0.35  # within status_timeout_s of the give-up
+        assert lost[-1] + 3 < len(tq) and np.isfinite(tq[lost[-1] + 1:]).all()
         # the queries came every poll period (0.1 s), except once: the timeout's wait
         gaps = np.diff(fake.query_times[n0 - 1:])
         assert ((gaps > 0.145) & (gaps < 0.2)).sum() == 1, gaps
