@@ -63,9 +63,10 @@ class AlignConfig:
     median round trip (`ClockEstimates.status_rtt_s`), so that a host that reads the reports late
     (its reader starved by the training) does not move them: GRBL samples a report within
     milliseconds of the `?` reaching it (grbl/serial.c, grbl/protocol.c), whenever the host reads
-    it. "arrival": by the host's arrival time (the only rule before 2026-12-25). A report without
-    a query time (the simulator's, a driver that does not pair them) is timed by its arrival
-    either way, and so is every report until the round trip has been measured."""
+    it. "arrival": by the host's arrival time (the rule before the driver paired reports with
+    their queries). A report without a query time (the simulator's, a driver that does not pair
+    them) is timed by its arrival either way, and so is every report until the round trip has been
+    measured."""
     status_sigma_mm: float = 0.02
     """Noise of one status position (step quantisation, report rounding) (mm)."""
     status_timing_sd_s: float = 0.002
