@@ -336,15 +336,16 @@ def fit_status_clock(status: Iterable[Any] | streams.StatusColumns) -> tuple[dic
 
 
 def refit_status_clock(clocks: ClockEstimates, status: Iterable[Any], config: AlignConfig | None = None,
-                       ) -> ClockEstimates:
-    """`clocks` with the status round trip measured on `status` (with `status_time = "query"`);
-    unchanged when it cannot be (no query times, too few reports)."""
+                       span_s: float = 60.0) -> ClockEstimates:
+    """`clocks` with the status round trip measured on the reports of the last `span_s` (with
+    `status_time = "query"`); unchanged when it cannot be (no query times, too few reports)."""
     cfg = config or AlignConfig()
     recs = list(status)
     if cfg.status_time != "query" or not recs:
         return clocks
+    t_new = max(float(r.t_host_s) for r in recs[-100:])
     try:
-        fields_, _ = fit_status_clock(recs)
+        fields_, _ = fit_status_clock([r for r in recs if float(r.t_host_s) >= t_new - span_s])
     except DataError:  # records a status column refuses: the clocks stay as they were
         return clocks
     return replace(clocks, **fields_) if fields_ else clocks

@@ -326,7 +326,7 @@ class Explorer:
     def run(self, start_episode: int = 0) -> list[EpisodeResult]:
         """Episodes until the budget is spent. Returns their results (also saved)."""
         from hapctl.align import Aligner, estimate_clocks, make_windows
-        from hapctl.align.clocks import guard_latencies, refit_camera_clock
+        from hapctl.align.clocks import guard_latencies, refit_camera_clock, refit_status_clock
 
         cfg = self.cfg
         trainer = self.parts.trainer
@@ -350,6 +350,7 @@ class Explorer:
         t_start = self.plant.now()
         all_frames: list[Any] = list(self._recent.frames)
         all_tags: list[Any] = list(self._recent.tags)
+        all_status: list[Any] = list(self._recent.status)
         while self.left_mm() > 1e-6 and self.left_s() > 1e-6:
             plan = truncate_time(truncate(plan, self.left_mm()), min(self.left_s(), self.replan_s))
             tr = plan.traj
@@ -398,6 +399,7 @@ class Explorer:
                     pend_frames += s.frames
                     all_frames += s.frames
                     all_tags += s.tags
+                    all_status += s.status
                     self._refit_tactile_clock(all_frames)
                     # window the frames old enough for the fixed-lag estimate
                     if pend_frames and math.isfinite(aligner.newest_sensor_s):
@@ -481,8 +483,10 @@ class Explorer:
                     smp_all["t_host_s"][smp_all["usable"]], self.parts.align_config, ref)
             except DataError:
                 pass
-            # the next episode's camera clock, on the last minute's tags
+            # the next episode's camera clock and status round trip, on the last minute's records
+            # (a short episode's own are too few, and its estimate has none)
             self.clocks = refit_camera_clock(self.clocks, all_tags, self.parts.align_config)
+            self.clocks = refit_status_clock(self.clocks, all_status, self.parts.align_config)
             duty = self.collect_s / max(self.collect_s + self.idle_s, 1e-9)
             metrics = {
                 "episode": k, "path_mm": plan.path_mm, "cum_path_mm": self.spent_mm,

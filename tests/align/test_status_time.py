@@ -96,6 +96,12 @@ def test_the_round_trip_needs_ten_paired_reports_and_refits_leave_the_rest() -> 
     assert ck.status_queried == len(ep.status) and ck.camera_latency_s == base.camera_latency_s
     rtt = np.array([r.t_host_s - r.t_query_s for r in ep.status])
     assert ck.status_rtt_s == pytest.approx(float(np.median(rtt)), abs=1e-12)
+    # only the last span_s: reports before a cut, with another round trip, are not mixed in
+    t_cut = ep.status[len(ep.status) // 2].t_host_s
+    slow = [replace(r, t_query_s=r.t_query_s - 0.5) for r in ep.status if r.t_host_s < t_cut]
+    fresh = [r for r in ep.status if r.t_host_s >= t_cut]
+    ck2 = refit_status_clock(base, slow + fresh, span_s=fresh[-1].t_host_s - t_cut)
+    assert ck2.status_queried == len(fresh) and ck2.status_rtt_s < 0.05
     assert refit_status_clock(base, ep.status, AlignConfig(status_time="arrival")) is base
     assert refit_status_clock(base, [replace(r, t_query_s=math.nan) for r in ep.status]) is base
     assert refit_status_clock(base, []) is base
