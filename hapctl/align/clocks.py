@@ -304,6 +304,13 @@ def fit_camera_clock(tags: Iterable[Any] | streams.TagColumns, config: AlignConf
                 camera_late_p95_s=float(np.percentile(th - line, 95)), camera_frames=len(td)), None
 
 
+def _last_span(records: list[Any], span_s: float) -> list[Any]:
+    """The records received within `span_s` of the newest (by host time; the last 100 are
+    searched for it, as records come nearly in order)."""
+    t_new = max(float(r.t_host_s) for r in records[-100:])
+    return [r for r in records if float(r.t_host_s) >= t_new - span_s]
+
+
 def refit_camera_clock(clocks: ClockEstimates, tags: Iterable[Any], config: AlignConfig | None = None,
                        span_s: float = 60.0) -> ClockEstimates:
     """`clocks` with the camera clock fitted to the tags of the last `span_s` (with
@@ -312,9 +319,8 @@ def refit_camera_clock(clocks: ClockEstimates, tags: Iterable[Any], config: Alig
     recs = list(tags)
     if cfg.camera_time != "device" or not recs:
         return clocks
-    t_new = max(float(t.t_host_s) for t in recs[-100:])
     try:
-        fields, _ = fit_camera_clock([t for t in recs if float(t.t_host_s) >= t_new - span_s], cfg)
+        fields, _ = fit_camera_clock(_last_span(recs, span_s), cfg)
     except DataError:  # records a tag column refuses: the clocks stay as they were
         return clocks
     return replace(clocks, **fields) if fields else clocks
@@ -343,9 +349,8 @@ def refit_status_clock(clocks: ClockEstimates, status: Iterable[Any], config: Al
     recs = list(status)
     if cfg.status_time != "query" or not recs:
         return clocks
-    t_new = max(float(r.t_host_s) for r in recs[-100:])
     try:
-        fields_, _ = fit_status_clock([r for r in recs if float(r.t_host_s) >= t_new - span_s])
+        fields_, _ = fit_status_clock(_last_span(recs, span_s))
     except DataError:  # records a status column refuses: the clocks stay as they were
         return clocks
     return replace(clocks, **fields_) if fields_ else clocks
