@@ -17,6 +17,7 @@ from typing import Literal
 from hapctl.config import check
 
 Encoding = Literal["plain", "fourier"]
+Coupling = Literal["append", "gate"]
 
 # Fields that define the network's weights and what its inputs mean. A checkpoint whose values of
 # these differ from the configured model cannot be loaded into it (CheckpointError names them).
@@ -34,6 +35,7 @@ ARCHITECTURE_FIELDS = (
     "fourier_seed",
     "motion_condition",
     "motion_scale_mm_s",
+    "motion_coupling",
     "grid_cell_mm",
     "grid_channels",
     "logvar_min",
@@ -42,7 +44,7 @@ ARCHITECTURE_FIELDS = (
 
 # Architecture fields added after checkpoints were first written, with the value that a
 # checkpoint without them was made with.
-ARCHITECTURE_LATER = {"grid_cell_mm": 0.0, "grid_channels": 8}
+ARCHITECTURE_LATER = {"grid_cell_mm": 0.0, "grid_channels": 8, "motion_coupling": "append"}
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,14 @@ class ModelConfig:
     motion_scale_mm_s: float = 60.0
     """Velocities enter the network divided by this (mm/s); also the speed at which entropy and
     epistemic maps are evaluated, averaged over `MAP_HEADINGS` directions."""
+    motion_coupling: Coupling = "append"
+    """How the velocity (`motion_condition`) enters. `append`: the scaled velocity v is appended to
+    the encoded position (the default). `gate`: besides, the decoder's mean (before its sigmoid)
+    gets a term linear in v with gains read off its last hidden layer, mean = sigmoid(a(h) +
+    B_x(h) v_x + B_y(h) v_y): a sliding contact's friction lies along the velocity and the skin's
+    shear response grows with it, so the readings have a part that changes sign with the direction
+    of sliding at every place. docs/science.md §35: it fits the leaf's noiseless signal closer, and
+    in the loop it helps the random walk, not active; off by default."""
     grid_cell_mm: float = 0.0
     """A learnt feature grid in the condition: with a cell > 0 (mm), the position also enters as
     `grid_channels` values read bilinearly off a trainable grid of nodes this far apart over the
@@ -173,6 +183,10 @@ class ModelConfig:
               "fourier_bandwidth_mm", f"must be positive, got {self.fourier_bandwidth_mm}")
         check(math.isfinite(self.motion_scale_mm_s) and self.motion_scale_mm_s > 0.0,
               "motion_scale_mm_s", f"must be positive, got {self.motion_scale_mm_s}")
+        check(self.motion_coupling in ("append", "gate"), "motion_coupling",
+              f"must be 'append' or 'gate', got {self.motion_coupling!r}")
+        check(self.motion_coupling == "append" or self.motion_condition, "motion_coupling",
+              f"{self.motion_coupling!r} needs motion_condition = true")
         check(math.isfinite(self.grid_cell_mm) and self.grid_cell_mm >= 0.0, "grid_cell_mm",
               f"must be >= 0 (0: no grid), got {self.grid_cell_mm}")
         if self.grid_cell_mm > 0.0:

@@ -6,8 +6,10 @@
 Every hidden layer is Linear -> leaky ReLU -> dropout (training only; `dropout_masks`). `c` is the
 sensor position in mm; `f` scales it over the configured workspace (`plain`) or maps it to random
 Fourier features (`fourier`); with `grid_cell_mm` > 0 a learnt feature grid read at the position
-is appended (`grid_features`). The decoder's output distribution is N(mean, sigma^2 I) with one scalar
-`logvar = log sigma^2` per input, softly bounded to [logvar_min, logvar_max].
+is appended (`grid_features`); with `motion_condition` the scaled velocity v is appended, and with
+`motion_coupling = "gate"` the decoder's mean gets a term linear in v (`dec_gate`). The decoder's
+output distribution is N(mean, sigma^2 I) with one scalar `logvar = log sigma^2` per input, softly
+bounded to [logvar_min, logvar_max].
 
 Loss per sample (averaged over the batch), consistent with the reparameterisation
 z = mu + exp(0.5 logvar_z) * eps:
@@ -112,12 +114,16 @@ class CVAE(nn.Module):
         self.decoder = nn.ModuleList(nn.Linear(i, o) for i, o in zip(dec_in, dec_widths, strict=True))
         self.dec_mean = nn.Linear(dec_widths[-1], cfg.data_dim)
         self.dec_logvar = nn.Linear(dec_widths[-1], 1)
+        self.dec_gate: nn.Linear | None = None
+        if cfg.motion_condition and cfg.motion_coupling == "gate":
+            self.dec_gate = nn.Linear(dec_widths[-1], 2 * cfg.data_dim)
         self.reset_parameters()
 
     # ------------------------------------------------------------------ set-up
     def linears(self) -> list[nn.Linear]:
         """Every Linear layer, encoder first, in forward order."""
-        return [*self.encoder, self.enc_mu, self.enc_logvar, *self.decoder, self.dec_mean, self.dec_logvar]
+        gate = [] if self.dec_gate is None else [self.dec_gate]
+        return [*self.encoder, self.enc_mu, self.enc_logvar, *self.decoder, self.dec_mean, self.dec_logvar, *gate]
 
     @torch.no_grad()
     def reset_parameters(self) -> None:
@@ -192,7 +198,11 @@ class CVAE(nn.Module):
             h = F.leaky_relu(layer(h), slope)
             if masks is not None:
                 h = h * masks[i]
-        mean = torch.sigmoid(self.dec_mean(h))
+        pre = self.dec_mean(h)
+        if self.dec_gate is not None:  # B_x(h) v_x + B_y(h) v_y, v the scaled velocity (fc's last two)
+            gains = self.dec_gate(h).view(h.shape[0], 2, -1)
+            pre = pre + (gains * fc[:, -2:, None]).sum(dim=1)
+        mean = torch.sigmoid(pre)
         logvar = soft_bound(self.dec_logvar(h), self.config.logvar_min, self.config.logvar_max)
         return mean, logvar
 
