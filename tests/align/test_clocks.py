@@ -12,6 +12,7 @@ from hapctl.align import AlignConfig, ClockEstimates, estimate_clocks, kinsim
 from hapctl.align.clocks import command_knots, fit_device_clock, xcorr_latency
 from hapctl.align.streams import command_columns, tactile_columns
 from hapctl.errors import DataError
+from tests.align.labels import fused_label_rms
 
 
 def test_xcorr_recovers_a_known_delay_on_exact_data() -> None:
@@ -58,17 +59,13 @@ def test_camera_stamps_undo_a_starved_hosts_delivery_delays() -> None:
     rms, and the labels fused from them and the status reports 2.5x as far from the truth; timed
     by the camera's stamps through the fitted camera clock, the tags are within a millisecond and
     the labels as good as on an idle host."""
-    from hapctl.align import smooth
 
     def run(stall: float, camera_time: str) -> tuple[float, float, ClockEstimates]:
         p = kinsim.KinSimParams(duration_s=30.0, camera_clock_offset_s=1815.4,
                                 camera_clock_drift_ppm=-25.0, camera_stall_prob=stall)
         ep = kinsim.simulate(p, seed=1)
         cfg = AlignConfig(camera_time=camera_time, use_commands=False)  # type: ignore[arg-type]
-        ck = estimate_clocks(ep.commands, ep.status, ep.tags, ep.tactile, cfg)
-        t = ep.tactile_device_to_host(np.array([f.t_device_s for f in ep.tactile]))[200:-200]
-        m, _ = smooth(None, ep.status, ep.tags, cfg, ck).position_at(t)
-        label_rms = float(np.sqrt(np.mean(np.sum((m - ep.truth_at(t)) ** 2, axis=1))))
+        label_rms, ck = fused_label_rms(ep, cfg)
         return float(np.sqrt(np.mean(_tag_timing(ep, ck, cfg) ** 2))), label_rms, ck
 
     idle_t, idle_mm, ck_idle = run(0.0, "device")

@@ -10,11 +10,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hapctl.align import AlignConfig, ClockEstimates, estimate_clocks, kinsim, smooth
+from hapctl.align import AlignConfig, ClockEstimates, estimate_clocks, kinsim
 from hapctl.align.clocks import fit_status_clock, refit_status_clock
 from hapctl.align.kalman import STATUS, sensor_measurements
 from hapctl.align.streams import merge_status, status_columns, tag_columns
 from hapctl.errors import DataError
+from tests.align.labels import fused_label_rms
 
 LEAD = 0.001  # the `?` leaves the host 1 ms before the controller samples
 
@@ -38,10 +39,7 @@ def test_query_times_undo_a_starved_hosts_reading_delays() -> None:
                                 camera_clock_offset_s=1815.4)
         ep = kinsim.simulate(p, seed=1)
         cfg = AlignConfig(status_time=status_time, use_commands=False)  # type: ignore[arg-type]
-        ck = estimate_clocks(ep.commands, ep.status, ep.tags, ep.tactile, cfg)
-        t = ep.tactile_device_to_host(np.array([f.t_device_s for f in ep.tactile]))[200:-200]
-        m, _ = smooth(None, ep.status, ep.tags, cfg, ck).position_at(t)
-        label_rms = float(np.sqrt(np.mean(np.sum((m - ep.truth_at(t)) ** 2, axis=1))))
+        label_rms, ck = fused_label_rms(ep, cfg)
         err = _status_timing(ep, ck, cfg)
         return float(np.sqrt(np.mean((err - np.median(err)) ** 2))), label_rms, ck
 
